@@ -48,10 +48,7 @@ fn default_gravity() -> f64 {
 
 impl Default for InputConfig {
     fn default() -> Self {
-        Self {
-            gravity: default_gravity(),
-            initial_angle: InitialAngle::default(),
-        }
+        Self { gravity: default_gravity(), initial_angle: InitialAngle::default() }
     }
 }
 
@@ -95,11 +92,7 @@ pub struct FilterInputs {
 
 /// θa from one accelerometer sample (m/s²), degrees.
 pub fn accel_angle_deg(acc: [f64; 3], mapping: &SagittalMapping) -> f64 {
-    mapping
-        .accel_sin_axis
-        .pick(acc)
-        .atan2(mapping.accel_cos_axis.pick(acc))
-        .to_degrees()
+    mapping.accel_sin_axis.pick(acc).atan2(mapping.accel_cos_axis.pick(acc)).to_degrees()
 }
 
 /// ρ from one accelerometer sample (m/s²).
@@ -123,11 +116,7 @@ pub fn integrate_trapezoidal(rate: &[f64], dt: f64) -> Vec<f64> {
 impl FilterInputs {
     /// Compute the inputs of `trial` from its physical signals (one entry per segment).
     pub fn new(trial: &Trial, physical: &[PhysicalImu], config: InputConfig) -> Self {
-        assert_eq!(
-            physical.len(),
-            trial.segments.len(),
-            "one physical signal set per segment"
-        );
+        assert_eq!(physical.len(), trial.segments.len(), "one physical signal set per segment");
         let dt = trial.dt();
         let segments = trial
             .segments
@@ -140,14 +129,10 @@ impl FilterInputs {
                 let rate: Vec<f64> = (0..n).map(|k| gyro.sign() * p.gyr[gyro.axis][k]).collect();
                 SegmentInputs {
                     name: seg.name.clone(),
-                    accel_angle_deg: (0..n)
-                        .map(|k| accel_angle_deg(sample(k), &seg.mapping))
-                        .collect(),
+                    accel_angle_deg: (0..n).map(|k| accel_angle_deg(sample(k), &seg.mapping)).collect(),
                     integrated_deg: integrate_trapezoidal(&rate, dt),
                     rate_deg_s: rate,
-                    reliability: (0..n)
-                        .map(|k| reliability(sample(k), config.gravity))
-                        .collect(),
+                    reliability: (0..n).map(|k| reliability(sample(k), config.gravity)).collect(),
                     reference_deg: seg.reference_deg.clone(),
                 }
             })
@@ -164,12 +149,7 @@ impl FilterInputs {
                 angle_deg: j.angle_deg.clone(),
             })
             .collect();
-        Self {
-            dt,
-            config,
-            segments,
-            joints,
-        }
+        Self { dt, config, segments, joints }
     }
 
     pub fn len(&self) -> usize {
@@ -200,20 +180,15 @@ impl FilterInputs {
     /// θg of segment `i` over `start..end` for a window initialised at `start`.
     pub fn gyro_angle_deg(&self, i: usize, start: usize, end: usize) -> Vec<f64> {
         let c = self.gyro_offset_deg(i, start);
-        self.segments[i].integrated_deg[start..end]
-            .iter()
-            .map(|w| w + c)
-            .collect()
+        self.segments[i].integrated_deg[start..end].iter().map(|w| w + c).collect()
     }
 
     /// The joint model's gyro-based estimate of joint `j` at sample `k` for gyro angles
     /// initialised at `start`: sⱼ(θg_prox − θg_dist) + offsetⱼ.
     pub fn joint_estimate_deg(&self, j: usize, start: usize, k: usize) -> f64 {
         let joint = &self.joints[j];
-        let gp = self.segments[joint.proximal].integrated_deg[k]
-            + self.gyro_offset_deg(joint.proximal, start);
-        let gd = self.segments[joint.distal].integrated_deg[k]
-            + self.gyro_offset_deg(joint.distal, start);
+        let gp = self.segments[joint.proximal].integrated_deg[k] + self.gyro_offset_deg(joint.proximal, start);
+        let gd = self.segments[joint.distal].integrated_deg[k] + self.gyro_offset_deg(joint.distal, start);
         joint.sign * (gp - gd) + joint.offset_deg
     }
 }

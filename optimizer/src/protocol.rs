@@ -34,13 +34,7 @@ pub struct Protocol {
 
 impl Default for Protocol {
     fn default() -> Self {
-        Self {
-            trim_s: 10.0,
-            start_count: 6,
-            start_spacing_s: 1.0,
-            window_s: None,
-            min_window_s: 2.0,
-        }
+        Self { trim_s: 10.0, start_count: 6, start_spacing_s: 1.0, window_s: None, min_window_s: 2.0 }
     }
 }
 
@@ -81,32 +75,20 @@ impl Protocol {
         let mut out = Vec::new();
         let finite_nonneg = |x: f64| x.is_finite() && x >= 0.0;
         if !finite_nonneg(self.trim_s) {
-            out.push((
-                "protocol.trim_s".into(),
-                format!("expected a finite number ≥ 0, found {}", self.trim_s),
-            ));
+            out.push(("protocol.trim_s".into(), format!("expected a finite number ≥ 0, found {}", self.trim_s)));
         }
         if self.start_count == 0 {
-            out.push((
-                "protocol.start_count".into(),
-                "expected at least 1 start point".into(),
-            ));
+            out.push(("protocol.start_count".into(), "expected at least 1 start point".into()));
         }
         if !finite_nonneg(self.start_spacing_s) {
             out.push((
                 "protocol.start_spacing_s".into(),
-                format!(
-                    "expected a finite number ≥ 0, found {}",
-                    self.start_spacing_s
-                ),
+                format!("expected a finite number ≥ 0, found {}", self.start_spacing_s),
             ));
         }
         if let Some(w) = self.window_s {
             if !(w.is_finite() && w > 0.0) {
-                out.push((
-                    "protocol.window_s".into(),
-                    format!("expected a positive number, found {w}"),
-                ));
+                out.push(("protocol.window_s".into(), format!("expected a positive number, found {w}")));
             }
         }
         if !(self.min_window_s.is_finite() && self.min_window_s > 0.0) {
@@ -121,10 +103,7 @@ impl Protocol {
     /// The shortest trial (seconds) this protocol can be applied to.
     pub fn min_duration_s(&self) -> f64 {
         let spread = self.start_spacing_s * (self.start_count.saturating_sub(1)) as f64;
-        let window = self
-            .window_s
-            .unwrap_or(self.min_window_s)
-            .max(self.min_window_s);
+        let window = self.window_s.unwrap_or(self.min_window_s).max(self.min_window_s);
         2.0 * self.trim_s + 2.0 * (spread + window)
     }
 

@@ -9,11 +9,7 @@ use crate::trial::{AS_RECORDED, ImuFormat, PhysicalImu, Problem, Problems, Trial
 /// a missing IMU, an IMU the trial does not have, a temperature the model needs but the
 /// trial lacks, a gain that becomes singular over the trial's temperature range, or a
 /// physical trial (nothing to convert).
-pub fn convert_trial(
-    trial: &Trial,
-    cal_name: &str,
-    cal: &CalibrationFile,
-) -> Result<Vec<PhysicalImu>, Vec<Problem>> {
+pub fn convert_trial(trial: &Trial, cal_name: &str, cal: &CalibrationFile) -> Result<Vec<PhysicalImu>, Vec<Problem>> {
     let file = format!("calibration {cal_name}");
     let mut problems = Problems::new();
     if trial.imu_format == ImuFormat::Physical {
@@ -29,37 +25,23 @@ pub fn convert_trial(
             problems.field(
                 &file,
                 &format!("imus.{name}"),
-                format!(
-                    "calibrates an IMU the trial does not have (segments: {})",
-                    known.join(", ")
-                ),
+                format!("calibrates an IMU the trial does not have (segments: {})", known.join(", ")),
             );
         }
     }
     for seg in &trial.segments {
         let Some(imu) = cal.imus.get(&seg.name) else {
-            problems.field(
-                &file,
-                "imus",
-                format!("has no model for segment {:?}", seg.name),
-            );
+            problems.field(&file, "imus", format!("has no model for segment {:?}", seg.name));
             continue;
         };
         match &seg.temperature_c {
             None if imu.needs_temperature() => problems.field(
                 &file,
                 &format!("imus.{}", seg.name),
-                format!(
-                    "has temperature terms but segment {:?} has no temperature_column",
-                    seg.name
-                ),
+                format!("has temperature terms but segment {:?} has no temperature_column", seg.name),
             ),
             Some(t) => {
-                let (lo, hi) = t
-                    .iter()
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-                        (a.min(x), b.max(x))
-                    });
+                let (lo, hi) = t.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
                 for temp in [lo, hi] {
                     if let Some(msg) = cal.singular_at(&seg.name, temp) {
                         problems.field(&file, &format!("imus.{}", seg.name), msg);
@@ -85,10 +67,7 @@ pub fn convert_trial(
 
 /// The physical IMU signals of a trial under one of its calibration names: converted by that
 /// calibration, or unchanged for a physical trial's [`AS_RECORDED`].
-pub fn physical_signals(
-    trial: &Trial,
-    calibration: &str,
-) -> Result<Vec<PhysicalImu>, Vec<Problem>> {
+pub fn physical_signals(trial: &Trial, calibration: &str) -> Result<Vec<PhysicalImu>, Vec<Problem>> {
     if trial.imu_format == ImuFormat::Physical {
         if calibration == AS_RECORDED {
             return Ok(trial.physical_as_recorded().expect("physical trial"));
@@ -105,10 +84,7 @@ fn unknown_calibration(trial: &Trial, name: &str) -> Problem {
     let mut p = Problems::new();
     p.file(
         &format!("calibration {name}"),
-        format!(
-            "the trial has no calibration {name:?} (it has: {})",
-            trial.calibration_names().join(", ")
-        ),
+        format!("the trial has no calibration {name:?} (it has: {})", trial.calibration_names().join(", ")),
     );
     p.into_vec().remove(0)
 }
@@ -127,17 +103,14 @@ pub fn convert_segment(
     let gyr_scale = cal.units.gyroscope.to_deg_per_s();
     let g_sens = super::file::mat(&imu.gyroscope.g_sensitivity);
     let gyro_linear = imu.gyroscope.linear();
-    let mut out = PhysicalImu {
-        acc: std::array::from_fn(|_| vec![0.0; n]),
-        gyr: std::array::from_fn(|_| vec![0.0; n]),
-    };
+    let mut out =
+        PhysicalImu { acc: std::array::from_fn(|_| vec![0.0; n]), gyr: std::array::from_fn(|_| vec![0.0; n]) };
     for k in 0..n {
         let dt = temperature_c.map_or(0.0, |t| t[k] - imu.reference_temperature);
         let ua = Vector3::new(acc_counts[0][k], acc_counts[1][k], acc_counts[2][k]);
         let a = imu.accelerometer.gain_at(dt) * (ua - imu.accelerometer.bias_at(dt)) * acc_scale;
         let ug = Vector3::new(gyr_counts[0][k], gyr_counts[1][k], gyr_counts[2][k]);
-        let w_lin =
-            gyro_linear.gain_at(dt) * (ug - gyro_linear.bias_at(dt) - g_sens * a) * gyr_scale;
+        let w_lin = gyro_linear.gain_at(dt) * (ug - gyro_linear.bias_at(dt) - g_sens * a) * gyr_scale;
         for axis in 0..3 {
             out.acc[axis][k] = a[axis];
             out.gyr[axis][k] = imu.gyroscope.rate_correction.apply(axis, w_lin[axis]);
@@ -158,8 +131,7 @@ pub fn counts_for(
     let dt = temperature_c - imu.reference_temperature;
     let a = Vector3::from(acc);
     let ma = imu.accelerometer.gain_at(dt) * cal.units.accelerometer.to_si();
-    let ua = ma.try_inverse().expect("accelerometer gain is invertible") * a
-        + imu.accelerometer.bias_at(dt);
+    let ua = ma.try_inverse().expect("accelerometer gain is invertible") * a + imu.accelerometer.bias_at(dt);
     let lin = imu.gyroscope.linear();
     let w_lin = Vector3::from_fn(|axis, _| imu.gyroscope.rate_correction.invert(axis, gyr[axis]));
     let mg = lin.gain_at(dt) * cal.units.gyroscope.to_deg_per_s();

@@ -130,17 +130,10 @@ pub enum RateCorrection {
     /// `ω = c₁ ω′ + c₃ ω′³ + c₅ ω′⁵ + …`; `coefficients[axis] = [c₁, c₃, c₅, …]`.
     OddPolynomial { coefficients: [Vec<f64>; 3] },
     /// `ω = s₊ ω′` for `ω′ ≥ 0`, `ω = s₋ ω′` otherwise.
-    AsymmetricScale {
-        positive: [f64; 3],
-        negative: [f64; 3],
-    },
+    AsymmetricScale { positive: [f64; 3], negative: [f64; 3] },
     /// `ω = s(ω′) · ω′` with `s` interpolated linearly in `rates_deg_s` (strictly increasing)
     /// and held constant beyond its ends; valid for `|ω′| ≤ valid_range_deg_s`.
-    Table {
-        rates_deg_s: Vec<f64>,
-        scales: [Vec<f64>; 3],
-        valid_range_deg_s: f64,
-    },
+    Table { rates_deg_s: Vec<f64>, scales: [Vec<f64>; 3], valid_range_deg_s: f64 },
 }
 
 impl RateCorrection {
@@ -165,11 +158,7 @@ impl RateCorrection {
                     negative[axis] * w
                 }
             }
-            RateCorrection::Table {
-                rates_deg_s,
-                scales,
-                ..
-            } => table_scale(rates_deg_s, &scales[axis], w) * w,
+            RateCorrection::Table { rates_deg_s, scales, .. } => table_scale(rates_deg_s, &scales[axis], w) * w,
         }
     }
 
@@ -208,9 +197,7 @@ impl RateCorrection {
     /// The range of ω′ in which the correction was fitted, if it states one.
     pub fn valid_range_deg_s(&self) -> Option<f64> {
         match self {
-            RateCorrection::Table {
-                valid_range_deg_s, ..
-            } => Some(*valid_range_deg_s),
+            RateCorrection::Table { valid_range_deg_s, .. } => Some(*valid_range_deg_s),
             _ => None,
         }
     }
@@ -241,11 +228,7 @@ pub(crate) fn vec3(v: &[f64; 3]) -> Vector3<f64> {
 pub(crate) fn condition_number(m: &Matrix3<f64>) -> f64 {
     let sv = m.singular_values();
     let (max, min) = (sv.max(), sv.min());
-    if min <= 0.0 || !min.is_finite() {
-        f64::INFINITY
-    } else {
-        max / min
-    }
+    if min <= 0.0 || !min.is_finite() { f64::INFINITY } else { max / min }
 }
 
 impl LinearSensorModel {
@@ -256,11 +239,7 @@ impl LinearSensorModel {
         vec3(&self.bias) + vec3(&self.bias_per_degc) * dt
     }
     pub(crate) fn has_temperature_terms(&self) -> bool {
-        self.gain_per_degc
-            .iter()
-            .flatten()
-            .chain(&self.bias_per_degc)
-            .any(|&x| x != 0.0)
+        self.gain_per_degc.iter().flatten().chain(&self.bias_per_degc).any(|&x| x != 0.0)
     }
 }
 
@@ -278,8 +257,7 @@ impl GyroscopeModel {
 impl ImuCalibration {
     /// Whether converting this IMU needs its temperature.
     pub fn needs_temperature(&self) -> bool {
-        self.accelerometer.has_temperature_terms()
-            || self.gyroscope.linear().has_temperature_terms()
+        self.accelerometer.has_temperature_terms() || self.gyroscope.linear().has_temperature_terms()
     }
 }
 
@@ -289,11 +267,7 @@ impl CalibrationFile {
         let de = &mut serde_json::Deserializer::from_str(text);
         serde_path_to_error::deserialize(de).map_err(|e| {
             let path = e.path().to_string();
-            if path == "." {
-                e.inner().to_string()
-            } else {
-                format!("{path}: {}", e.inner())
-            }
+            if path == "." { e.inner().to_string() } else { format!("{path}: {}", e.inner()) }
         })
     }
 
@@ -301,11 +275,7 @@ impl CalibrationFile {
     pub fn from_value(value: serde_json::Value) -> Result<Self, String> {
         serde_path_to_error::deserialize(value).map_err(|e| {
             let path = e.path().to_string();
-            if path == "." {
-                e.inner().to_string()
-            } else {
-                format!("{path}: {}", e.inner())
-            }
+            if path == "." { e.inner().to_string() } else { format!("{path}: {}", e.inner()) }
         })
     }
 
@@ -320,10 +290,7 @@ impl CalibrationFile {
         if self.format_version != CALIBRATION_FORMAT_VERSION {
             out.push((
                 "format_version".into(),
-                format!(
-                    "expected {CALIBRATION_FORMAT_VERSION}, found {}",
-                    self.format_version
-                ),
+                format!("expected {CALIBRATION_FORMAT_VERSION}, found {}", self.format_version),
             ));
         }
         if self.imus.is_empty() {
@@ -332,38 +299,14 @@ impl CalibrationFile {
         for (name, imu) in &self.imus {
             let base = format!("imus.{name}");
             if !imu.reference_temperature.is_finite() {
-                out.push((
-                    format!("{base}.reference_temperature"),
-                    "expected a finite number".into(),
-                ));
+                out.push((format!("{base}.reference_temperature"), "expected a finite number".into()));
             }
-            check_linear(
-                &mut out,
-                &format!("{base}.accelerometer"),
-                &imu.accelerometer,
-            );
-            check_linear(
-                &mut out,
-                &format!("{base}.gyroscope"),
-                &imu.gyroscope.linear(),
-            );
-            if imu
-                .gyroscope
-                .g_sensitivity
-                .iter()
-                .flatten()
-                .any(|x| !x.is_finite())
-            {
-                out.push((
-                    format!("{base}.gyroscope.g_sensitivity"),
-                    "expected finite numbers".into(),
-                ));
+            check_linear(&mut out, &format!("{base}.accelerometer"), &imu.accelerometer);
+            check_linear(&mut out, &format!("{base}.gyroscope"), &imu.gyroscope.linear());
+            if imu.gyroscope.g_sensitivity.iter().flatten().any(|x| !x.is_finite()) {
+                out.push((format!("{base}.gyroscope.g_sensitivity"), "expected finite numbers".into()));
             }
-            check_rate(
-                &mut out,
-                &format!("{base}.gyroscope.rate_correction"),
-                &imu.gyroscope.rate_correction,
-            );
+            check_rate(&mut out, &format!("{base}.gyroscope.rate_correction"), &imu.gyroscope.rate_correction);
         }
         out
     }
@@ -372,10 +315,7 @@ impl CalibrationFile {
     pub fn singular_at(&self, imu: &str, t_c: f64) -> Option<String> {
         let cal = self.imus.get(imu)?;
         let dt = t_c - cal.reference_temperature;
-        for (which, model) in [
-            ("accelerometer", &cal.accelerometer),
-            ("gyroscope", &cal.gyroscope.linear()),
-        ] {
+        for (which, model) in [("accelerometer", &cal.accelerometer), ("gyroscope", &cal.gyroscope.linear())] {
             let c = condition_number(&model.gain_at(dt));
             if c > MAX_GAIN_CONDITION {
                 return Some(format!(
@@ -388,18 +328,9 @@ impl CalibrationFile {
 }
 
 fn check_linear(out: &mut Vec<(String, String)>, base: &str, m: &LinearSensorModel) {
-    let finite = m
-        .gain
-        .iter()
-        .flatten()
-        .chain(m.gain_per_degc.iter().flatten())
-        .chain(&m.bias)
-        .chain(&m.bias_per_degc);
+    let finite = m.gain.iter().flatten().chain(m.gain_per_degc.iter().flatten()).chain(&m.bias).chain(&m.bias_per_degc);
     if finite.into_iter().any(|x| !x.is_finite()) {
-        out.push((
-            base.into(),
-            "expected finite numbers in gain, gain_per_degc, bias and bias_per_degc".into(),
-        ));
+        out.push((base.into(), "expected finite numbers in gain, gain_per_degc, bias and bias_per_degc".into()));
         return;
     }
     let c = condition_number(&mat(&m.gain));
@@ -444,18 +375,11 @@ fn check_rate(out: &mut Vec<(String, String)>, base: &str, r: &RateCorrection) {
                     && positive[axis].is_finite()
                     && negative[axis].is_finite())
                 {
-                    out.push((
-                        format!("{base}"),
-                        format!("axis {axis}: scales must be finite and positive"),
-                    ));
+                    out.push((format!("{base}"), format!("axis {axis}: scales must be finite and positive")));
                 }
             }
         }
-        RateCorrection::Table {
-            rates_deg_s,
-            scales,
-            valid_range_deg_s,
-        } => {
+        RateCorrection::Table { rates_deg_s, scales, valid_range_deg_s } => {
             if rates_deg_s.len() < 2
                 || rates_deg_s.windows(2).any(|w| !(w[1] > w[0]))
                 || rates_deg_s.iter().any(|x| !x.is_finite())
@@ -469,24 +393,14 @@ fn check_rate(out: &mut Vec<(String, String)>, base: &str, r: &RateCorrection) {
                 if s.len() != rates_deg_s.len() {
                     out.push((
                         format!("{base}.scales[{axis}]"),
-                        format!(
-                            "expected {} scales (one per rate), found {}",
-                            rates_deg_s.len(),
-                            s.len()
-                        ),
+                        format!("expected {} scales (one per rate), found {}", rates_deg_s.len(), s.len()),
                     ));
                 } else if s.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
-                    out.push((
-                        format!("{base}.scales[{axis}]"),
-                        "expected finite, positive scales".into(),
-                    ));
+                    out.push((format!("{base}.scales[{axis}]"), "expected finite, positive scales".into()));
                 }
             }
             if !(valid_range_deg_s.is_finite() && *valid_range_deg_s > 0.0) {
-                out.push((
-                    format!("{base}.valid_range_deg_s"),
-                    "expected a positive number".into(),
-                ));
+                out.push((format!("{base}.valid_range_deg_s"), "expected a positive number".into()));
             }
         }
     }

@@ -17,6 +17,6 @@ pub mod file;
 
 pub use convert::{convert_trial, physical_signals};
 pub use file::{
-    CALIBRATION_FORMAT_VERSION, CalibrationFile, CalibrationUnits, GyroscopeModel, ImuCalibration,
-    LinearSensorModel, Provenance, RateCorrection,
+    CALIBRATION_FORMAT_VERSION, CalibrationFile, CalibrationUnits, GyroscopeModel, ImuCalibration, LinearSensorModel,
+    Provenance, RateCorrection,
 };

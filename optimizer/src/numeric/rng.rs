@@ -103,20 +103,14 @@ impl SeededRng {
     /// Rebuild a generator from [`SeededRng::state`].
     pub fn from_state(state: &RngState) -> Result<Self, String> {
         if state.key.len() != 64 {
-            return Err(format!(
-                "rng key must be 64 hex digits, found {}",
-                state.key.len()
-            ));
+            return Err(format!("rng key must be 64 hex digits, found {}", state.key.len()));
         }
         let mut key = [0u8; 32];
         for (i, byte) in key.iter_mut().enumerate() {
-            *byte = u8::from_str_radix(&state.key[2 * i..2 * i + 2], 16)
-                .map_err(|e| format!("rng key is not hex: {e}"))?;
+            *byte =
+                u8::from_str_radix(&state.key[2 * i..2 * i + 2], 16).map_err(|e| format!("rng key is not hex: {e}"))?;
         }
-        let word_pos: u128 = state
-            .word_pos
-            .parse()
-            .map_err(|e| format!("rng word_pos is not an integer: {e}"))?;
+        let word_pos: u128 = state.word_pos.parse().map_err(|e| format!("rng word_pos is not an integer: {e}"))?;
         let mut inner = ChaCha8Rng::from_seed(key);
         inner.set_stream(state.stream);
         inner.set_word_pos(word_pos);

@@ -33,11 +33,7 @@ impl CubicSpline {
             }
             _ => not_a_knot_slopes(&h, &d),
         };
-        Self {
-            x: x.to_vec(),
-            y: y.to_vec(),
-            slope,
-        }
+        Self { x: x.to_vec(), y: y.to_vec(), slope }
     }
 
     /// The first and last knot.
@@ -76,10 +72,7 @@ impl CubicSpline {
         let (m0, m1) = (self.slope[i] * h, self.slope[i + 1] * h);
         let u2 = u * u;
         let u3 = u2 * u;
-        (2.0 * u3 - 3.0 * u2 + 1.0) * y0
-            + (u3 - 2.0 * u2 + u) * m0
-            + (-2.0 * u3 + 3.0 * u2) * y1
-            + (u3 - u2) * m1
+        (2.0 * u3 - 3.0 * u2 + 1.0) * y0 + (u3 - 2.0 * u2 + u) * m0 + (-2.0 * u3 + 3.0 * u2) * y1 + (u3 - u2) * m1
     }
 }
 
@@ -87,8 +80,7 @@ impl CubicSpline {
 /// differences `d`, by solving its tridiagonal system with the Thomas algorithm.
 fn not_a_knot_slopes(h: &[f64], d: &[f64]) -> Vec<f64> {
     let n = h.len() + 1;
-    let (mut sub, mut diag, mut sup, mut rhs) =
-        (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let (mut sub, mut diag, mut sup, mut rhs) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     // First row: third derivative continuous at x_1.
     let x31 = h[0] + h[1];
     diag[0] = h[1];
@@ -105,8 +97,7 @@ fn not_a_knot_slopes(h: &[f64], d: &[f64]) -> Vec<f64> {
     let xn = h[n - 3] + h[n - 2];
     sub[n - 1] = xn;
     diag[n - 1] = h[n - 3];
-    rhs[n - 1] =
-        (h[n - 2] * h[n - 2] * d[n - 3] + (2.0 * xn + h[n - 2]) * h[n - 3] * d[n - 2]) / xn;
+    rhs[n - 1] = (h[n - 2] * h[n - 2] * d[n - 3] + (2.0 * xn + h[n - 2]) * h[n - 3] * d[n - 2]) / xn;
     // Thomas algorithm.
     for i in 1..n {
         let w = sub[i] / diag[i - 1];
@@ -131,9 +122,7 @@ mod tests {
 
     #[test]
     fn reproduces_a_cubic_on_an_irregular_grid() {
-        let x: Vec<f64> = (0..40)
-            .map(|i| i as f64 * 0.1 + 0.013 * ((i * 7 % 5) as f64))
-            .collect();
+        let x: Vec<f64> = (0..40).map(|i| i as f64 * 0.1 + 0.013 * ((i * 7 % 5) as f64)).collect();
         let y: Vec<f64> = x.iter().map(|&t| cubic(t)).collect();
         let s = CubicSpline::new(&x, &y);
         for k in 0..500 {
@@ -171,10 +160,7 @@ mod tests {
     fn downsampling_a_smooth_signal_is_accurate() {
         // 1 kHz samples of a 1 Hz sine, read at 50 Hz: the error of a cubic spline is ~h^4.
         let x: Vec<f64> = (0..2001).map(|i| i as f64 * 1e-3).collect();
-        let y: Vec<f64> = x
-            .iter()
-            .map(|t| (std::f64::consts::TAU * t).sin())
-            .collect();
+        let y: Vec<f64> = x.iter().map(|t| (std::f64::consts::TAU * t).sin()).collect();
         let s = CubicSpline::new(&x, &y);
         let ts: Vec<f64> = (0..100).map(|k| k as f64 * 0.02 + 0.0037).collect();
         for (t, v) in ts.iter().zip(s.eval_sorted(&ts)) {

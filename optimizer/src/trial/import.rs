@@ -12,8 +12,8 @@ use std::path::{Component, Path, PathBuf};
 use serde_json::Value;
 
 use super::manifest::{
-    AngleTable, ImuFormat, ImuTable, JointTable, MANIFEST_FILE_NAMES, MANIFEST_FORMAT_VERSION,
-    Manifest, SegmentSpec, TimeUnit, TrialDocument,
+    AngleTable, ImuFormat, ImuTable, JointTable, MANIFEST_FILE_NAMES, MANIFEST_FORMAT_VERSION, Manifest, SegmentSpec,
+    TimeUnit, TrialDocument,
 };
 use super::problems::{InvalidTrial, Problems};
 use super::{JointRecording, NamedCalibration, SagittalMapping, SegmentRecording, Trial};
@@ -30,9 +30,7 @@ pub struct ImportOptions {
 
 impl Default for ImportOptions {
     fn default() -> Self {
-        Self {
-            protocol: Some(Protocol::default()),
-        }
+        Self { protocol: Some(Protocol::default()) }
     }
 }
 
@@ -68,17 +66,13 @@ pub fn is_safe_relative_path(name: &str) -> bool {
     let p = Path::new(name);
     !name.is_empty()
         && !name.contains('\\')
-        && p.components()
-            .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+        && p.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
 }
 
 impl FileLookup for DirectoryFiles {
     fn get(&self, name: &str) -> Result<FileContent<'_>, String> {
         if !is_safe_relative_path(name) {
-            return Err(
-                "expected a relative path inside the trial directory (no '..', no absolute path)"
-                    .into(),
-            );
+            return Err("expected a relative path inside the trial directory (no '..', no absolute path)".into());
         }
         std::fs::read(self.root.join(name))
             .map(|b| FileContent::Bytes(b.into()))
@@ -111,9 +105,7 @@ impl FileLookup for TrialDocument {
         if let Some(c) = self.calibrations.get(name) {
             return Ok(FileContent::Json(c));
         }
-        Err(format!(
-            "the document has no table or calibration named {name:?}"
-        ))
+        Err(format!("the document has no table or calibration named {name:?}"))
     }
 }
 
@@ -123,22 +115,15 @@ pub fn import_dir(dir: &Path, options: &ImportOptions) -> Result<Trial, InvalidT
     let Some(manifest_name) = MANIFEST_FILE_NAMES.iter().find(|n| dir.join(n).is_file()) else {
         problems.file(
             &dir.display().to_string(),
-            format!(
-                "expected a manifest named {} in the trial directory",
-                MANIFEST_FILE_NAMES.join(" or ")
-            ),
+            format!("expected a manifest named {} in the trial directory", MANIFEST_FILE_NAMES.join(" or ")),
         );
-        return Err(InvalidTrial {
-            problems: problems.into_vec(),
-        });
+        return Err(InvalidTrial { problems: problems.into_vec() });
     };
     let text = match std::fs::read_to_string(dir.join(manifest_name)) {
         Ok(t) => t,
         Err(e) => {
             problems.file(manifest_name, format!("cannot read the manifest: {e}"));
-            return Err(InvalidTrial {
-                problems: problems.into_vec(),
-            });
+            return Err(InvalidTrial { problems: problems.into_vec() });
         }
     };
     let manifest = parse_manifest_text(manifest_name, &text)?;
@@ -146,10 +131,7 @@ pub fn import_dir(dir: &Path, options: &ImportOptions) -> Result<Trial, InvalidT
 }
 
 /// Import a trial given as one JSON document.
-pub fn import_document(
-    doc: &TrialDocument,
-    options: &ImportOptions,
-) -> Result<Trial, InvalidTrial> {
+pub fn import_document(doc: &TrialDocument, options: &ImportOptions) -> Result<Trial, InvalidTrial> {
     import_with("manifest", doc.manifest.clone(), doc, options)
 }
 
@@ -157,9 +139,7 @@ pub fn import_document(
 pub fn parse_manifest_text(file: &str, text: &str) -> Result<Value, InvalidTrial> {
     let parsed: Result<Value, String> = if file.ends_with(".toml") {
         toml::from_str::<toml::Value>(text)
-            .map_err(|e| {
-                format!("not valid TOML: {}", e.message().trim()) + &span_line(text, e.span())
-            })
+            .map_err(|e| format!("not valid TOML: {}", e.message().trim()) + &span_line(text, e.span()))
             .and_then(|v| serde_json::to_value(v).map_err(|e| e.to_string()))
     } else {
         serde_json::from_str(text).map_err(|e| format!("not valid JSON: {e}"))
@@ -167,20 +147,12 @@ pub fn parse_manifest_text(file: &str, text: &str) -> Result<Value, InvalidTrial
     parsed.map_err(|msg| {
         let mut p = Problems::new();
         p.file(file, msg);
-        InvalidTrial {
-            problems: p.into_vec(),
-        }
+        InvalidTrial { problems: p.into_vec() }
     })
 }
 
 fn span_line(text: &str, span: Option<std::ops::Range<usize>>) -> String {
-    span.map(|s| {
-        format!(
-            " (line {})",
-            text[..s.start.min(text.len())].lines().count().max(1)
-        )
-    })
-    .unwrap_or_default()
+    span.map(|s| format!(" (line {})", text[..s.start.min(text.len())].lines().count().max(1))).unwrap_or_default()
 }
 
 /// Import from a parsed manifest and a source of the files it names.
@@ -194,24 +166,14 @@ pub fn import_with(
     let manifest = match parse_manifest(manifest_file, manifest, &mut problems) {
         Some(m) => m,
         None => {
-            return Err(InvalidTrial {
-                problems: problems.into_vec(),
-            });
+            return Err(InvalidTrial { problems: problems.into_vec() });
         }
     };
-    let trial = Importer {
-        mf: manifest_file,
-        m: &manifest,
-        files,
-        problems: &mut problems,
-        tables: BTreeMap::new(),
-    }
-    .run(options);
+    let trial = Importer { mf: manifest_file, m: &manifest, files, problems: &mut problems, tables: BTreeMap::new() }
+        .run(options);
     match trial {
         Some(t) if problems.is_empty() => Ok(t),
-        _ => Err(InvalidTrial {
-            problems: problems.into_vec(),
-        }),
+        _ => Err(InvalidTrial { problems: problems.into_vec() }),
     }
 }
 
@@ -236,20 +198,12 @@ fn parse_manifest(file: &str, value: Value, problems: &mut Problems) -> Option<M
     ];
     for key in map.keys() {
         if !KNOWN.contains(&key.as_str()) {
-            problems.field(
-                file,
-                key,
-                format!("unknown field; expected one of {}", KNOWN[..9].join(", ")),
-            );
+            problems.field(file, key, format!("unknown field; expected one of {}", KNOWN[..9].join(", ")));
         }
     }
     if let Some(v) = map.get("format_version") {
         if v.as_u64() != Some(u64::from(MANIFEST_FORMAT_VERSION)) {
-            problems.field(
-                file,
-                "format_version",
-                format!("expected {MANIFEST_FORMAT_VERSION}, found {v}"),
-            );
+            problems.field(file, "format_version", format!("expected {MANIFEST_FORMAT_VERSION}, found {v}"));
         }
     }
     // Deserialize each section on its own, so that one bad section does not hide the others.
@@ -270,11 +224,7 @@ fn parse_manifest(file: &str, value: Value, problems: &mut Problems) -> Option<M
                 Ok(t) => Some(t),
                 Err(e) => {
                     let inner = e.path().to_string();
-                    let field = if inner == "." {
-                        path.to_string()
-                    } else {
-                        format!("{path}.{inner}")
-                    };
+                    let field = if inner == "." { path.to_string() } else { format!("{path}.{inner}") };
                     problems.field(file, &field, e.inner().to_string());
                     None
                 }
@@ -282,8 +232,7 @@ fn parse_manifest(file: &str, value: Value, problems: &mut Problems) -> Option<M
         }
     }
     let name: Option<String> = section(file, "name", map.get("name"), true, problems);
-    let metadata =
-        section(file, "metadata", map.get("metadata"), false, problems).unwrap_or_default();
+    let metadata = section(file, "metadata", map.get("metadata"), false, problems).unwrap_or_default();
     let imu: Option<ImuTable> = section(file, "imu", map.get("imu"), true, problems);
     let segments: Option<Vec<SegmentSpec>> = match map.get("segments") {
         Some(Value::Array(items)) => {
@@ -303,30 +252,17 @@ fn parse_manifest(file: &str, value: Value, problems: &mut Problems) -> Option<M
             None
         }
     };
-    let reference: Option<AngleTable> =
-        section(file, "reference", map.get("reference"), true, problems);
+    let reference: Option<AngleTable> = section(file, "reference", map.get("reference"), true, problems);
     let joints: Option<JointTable> = section(file, "joints", map.get("joints"), false, problems);
     let truth: Option<AngleTable> = section(file, "truth", map.get("truth"), false, problems);
-    let calibrations: Vec<String> = section(
-        file,
-        "calibrations",
-        map.get("calibrations"),
-        false,
-        problems,
-    )
-    .unwrap_or_default();
+    let calibrations: Vec<String> =
+        section(file, "calibrations", map.get("calibrations"), false, problems).unwrap_or_default();
     let format_version = map.get("format_version").and_then(Value::as_u64);
     if format_version.is_none() {
-        problems.field(
-            file,
-            "format_version",
-            format!("missing required field (expected {MANIFEST_FORMAT_VERSION})"),
-        );
+        problems.field(file, "format_version", format!("missing required field (expected {MANIFEST_FORMAT_VERSION})"));
     }
     let (name, imu, segments, reference) = (name?, imu?, segments?, reference?);
-    if map.get("joints").is_some() && joints.is_none()
-        || map.get("truth").is_some() && truth.is_none()
-    {
+    if map.get("joints").is_some() && joints.is_none() || map.get("truth").is_some() && truth.is_none() {
         return None;
     }
     Some(Manifest {
@@ -369,15 +305,11 @@ type Resampled = BTreeMap<String, Vec<f64>>;
 fn valid_name(s: &str) -> bool {
     !s.is_empty()
         && s.len() <= 64
-        && s.bytes()
-            .all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
+        && s.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
 }
 
 fn file_stem(path: &str) -> String {
-    Path::new(path)
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| path.to_string())
+    Path::new(path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| path.to_string())
 }
 
 impl Importer<'_> {
@@ -391,10 +323,7 @@ impl Importer<'_> {
             self.problems.field(
                 mf,
                 "imu.sample_rate_hz",
-                format!(
-                    "expected a positive sample rate in Hz, found {}",
-                    m.imu.sample_rate_hz
-                ),
+                format!("expected a positive sample rate in Hz, found {}", m.imu.sample_rate_hz),
             );
         }
         let segment_names = self.check_segments();
@@ -412,12 +341,7 @@ impl Importer<'_> {
             imu_cols.extend(s.gyr_columns.iter().cloned());
             imu_cols.extend(s.temperature_column.iter().cloned());
         }
-        uses.push((
-            m.imu.file.clone(),
-            m.imu.time_column.clone(),
-            imu_cols,
-            m.imu.ignored_columns.clone(),
-        ));
+        uses.push((m.imu.file.clone(), m.imu.time_column.clone(), imu_cols, m.imu.ignored_columns.clone()));
         uses.push((
             m.reference.file.clone(),
             m.reference.time_column.clone(),
@@ -489,10 +413,7 @@ impl Importer<'_> {
                     &j.file,
                     &j.time_column,
                     j.time_unit,
-                    &j.sensors
-                        .iter()
-                        .map(|s| s.column.clone())
-                        .collect::<Vec<_>>(),
+                    &j.sensors.iter().map(|s| s.column.clone()).collect::<Vec<_>>(),
                     t,
                     j.angle_unit.to_degrees(),
                 )
@@ -527,8 +448,7 @@ impl Importer<'_> {
                     ImuFormat::Raw => (1.0, 1.0),
                     ImuFormat::Physical => (m.imu.acc_unit.to_si(), m.imu.gyr_unit.to_deg_per_s()),
                 };
-                let scaled =
-                    |c: &String, k: f64| col(c).into_iter().map(|x| x * k).collect::<Vec<f64>>();
+                let scaled = |c: &String, k: f64| col(c).into_iter().map(|x| x * k).collect::<Vec<f64>>();
                 SegmentRecording {
                     name: s.name.clone(),
                     mapping: SagittalMapping {
@@ -540,9 +460,7 @@ impl Importer<'_> {
                     gyr: std::array::from_fn(|i| scaled(&s.gyr_columns[i], gyr_scale)),
                     temperature_c: s.temperature_column.as_ref().map(col),
                     reference_deg: reference[&m.reference.columns[&s.name]].clone(),
-                    truth_deg: truth
-                        .as_ref()
-                        .map(|tr| tr[&m.truth.as_ref().unwrap().columns[&s.name]].clone()),
+                    truth_deg: truth.as_ref().map(|tr| tr[&m.truth.as_ref().unwrap().columns[&s.name]].clone()),
                 }
             })
             .collect();
@@ -577,8 +495,7 @@ impl Importer<'_> {
     fn check_segments(&mut self) -> Vec<String> {
         let (mf, m) = (self.mf, self.m);
         if m.segments.is_empty() {
-            self.problems
-                .field(mf, "segments", "expected at least one segment");
+            self.problems.field(mf, "segments", "expected at least one segment");
         }
         let mut seen = BTreeSet::new();
         for (i, s) in m.segments.iter().enumerate() {
@@ -587,27 +504,17 @@ impl Importer<'_> {
                 self.problems.field(
                     mf,
                     &format!("{f}.name"),
-                    format!(
-                        "expected a lower-case name of letters, digits, '_' or '-', found {:?}",
-                        s.name
-                    ),
+                    format!("expected a lower-case name of letters, digits, '_' or '-', found {:?}", s.name),
                 );
             }
             if !seen.insert(s.name.clone()) {
-                self.problems.field(
-                    mf,
-                    &format!("{f}.name"),
-                    format!("segment {:?} is listed twice", s.name),
-                );
+                self.problems.field(mf, &format!("{f}.name"), format!("segment {:?} is listed twice", s.name));
             }
             if s.accel_cos_axis.axis == s.accel_sin_axis.axis {
                 self.problems.field(
                     mf,
                     &format!("{f}.accel_sin_axis"),
-                    format!(
-                        "must be a different axis from accel_cos_axis ({})",
-                        s.accel_cos_axis
-                    ),
+                    format!("must be a different axis from accel_cos_axis ({})", s.accel_cos_axis),
                 );
             }
             if m.imu.format == ImuFormat::Raw && s.temperature_column.is_none() {
@@ -623,10 +530,7 @@ impl Importer<'_> {
                 self.problems.field(
                     self.mf,
                     &format!("{which}.columns.{key}"),
-                    format!(
-                        "unknown segment {key:?} (segments: {})",
-                        segments.join(", ")
-                    ),
+                    format!("unknown segment {key:?} (segments: {})", segments.join(", ")),
                 );
             }
         }
@@ -658,11 +562,7 @@ impl Importer<'_> {
                 );
             }
             if !seen.insert(s.name.clone()) {
-                self.problems.field(
-                    mf,
-                    &format!("{f}.name"),
-                    format!("joint {:?} is listed twice", s.name),
-                );
+                self.problems.field(mf, &format!("{f}.name"), format!("joint {:?} is listed twice", s.name));
             }
             let mut find = |side: &str, name: &str| {
                 let idx = segments.iter().position(|x| x == name);
@@ -670,32 +570,20 @@ impl Importer<'_> {
                     self.problems.field(
                         mf,
                         &format!("{f}.{side}"),
-                        format!(
-                            "unknown segment {name:?} (segments: {})",
-                            segments.join(", ")
-                        ),
+                        format!("unknown segment {name:?} (segments: {})", segments.join(", ")),
                     );
                 }
                 idx
             };
             let (p, d) = (find("proximal", &s.proximal), find("distal", &s.distal));
             if p.is_some() && p == d {
-                self.problems.field(
-                    mf,
-                    &format!("{f}.distal"),
-                    "proximal and distal must be different segments",
-                );
+                self.problems.field(mf, &format!("{f}.distal"), "proximal and distal must be different segments");
             }
             if s.sign != 1.0 && s.sign != -1.0 {
-                self.problems.field(
-                    mf,
-                    &format!("{f}.sign"),
-                    format!("expected 1 or -1, found {}", s.sign),
-                );
+                self.problems.field(mf, &format!("{f}.sign"), format!("expected 1 or -1, found {}", s.sign));
             }
             if !s.offset_deg.is_finite() {
-                self.problems
-                    .field(mf, &format!("{f}.offset_deg"), "expected a finite number");
+                self.problems.field(mf, &format!("{f}.offset_deg"), "expected a finite number");
             }
             links.push((p.unwrap_or(0), d.unwrap_or(0)));
         }
@@ -721,8 +609,7 @@ impl Importer<'_> {
             Ok(FileContent::Bytes(bytes)) => parse_csv(file, &bytes, self.problems),
             Ok(FileContent::Columns(cols)) => parse_columns(file, cols, self.problems),
             Ok(FileContent::Json(_)) => {
-                self.problems
-                    .file(file, "expected a table, found a calibration");
+                self.problems.file(file, "expected a table, found a calibration");
                 None
             }
         };
@@ -737,11 +624,7 @@ impl Importer<'_> {
         let mut reported = BTreeSet::new();
         for c in missing {
             if reported.insert(c.clone()) {
-                self.problems.column(
-                    file,
-                    c,
-                    format!("missing column (the file has: {})", t.headers.join(", ")),
-                );
+                self.problems.column(file, c, format!("missing column (the file has: {})", t.headers.join(", ")));
             }
         }
     }
@@ -751,7 +634,11 @@ impl Importer<'_> {
             let Some(t) = t else { continue };
             for h in &t.headers {
                 if !t.used.contains(h) && !t.ignored.contains(h) {
-                    self.problems.column(file, h, "extra column: the manifest does not use it (map it, or list it under ignored_columns)");
+                    self.problems.column(
+                        file,
+                        h,
+                        "extra column: the manifest does not use it (map it, or list it under ignored_columns)",
+                    );
                 }
             }
         }
@@ -772,20 +659,13 @@ impl Importer<'_> {
                     file,
                     column,
                     k + 2,
-                    format!(
-                        "time must increase strictly; {} follows {}",
-                        raw[k],
-                        raw[k - 1]
-                    ),
+                    format!("time must increase strictly; {} follows {}", raw[k], raw[k - 1]),
                 );
                 ok = false;
             }
         }
         if secs.len() < 4 {
-            self.problems.file(
-                file,
-                format!("expected at least 4 rows of data, found {}", secs.len()),
-            );
+            self.problems.file(file, format!("expected at least 4 rows of data, found {}", secs.len()));
             ok = false;
         }
         ok.then_some(secs)
@@ -816,10 +696,7 @@ impl Importer<'_> {
             self.problems.field(
                 self.mf,
                 "imu.sample_rate_hz",
-                format!(
-                    "the sample rate is {fs} Hz but the time stamps of {} imply {implied:.3} Hz",
-                    m.imu.file
-                ),
+                format!("the sample rate is {fs} Hz but the time stamps of {} imply {implied:.3} Hz", m.imu.file),
             );
         }
     }
@@ -836,10 +713,7 @@ impl Importer<'_> {
     ) -> Option<Resampled> {
         let own_time = self.time_column(file, time_col, unit)?;
         let t = self.tables.get(file)?.as_ref()?;
-        if columns
-            .iter()
-            .any(|c| t.bad.contains(c) || !t.columns.contains_key(c))
-        {
+        if columns.iter().any(|c| t.bad.contains(c) || !t.columns.contains_key(c)) {
             return None;
         }
         // Allow half an IMU sample of clock offset at either end; beyond it, refuse to extrapolate.
@@ -856,8 +730,7 @@ impl Importer<'_> {
             );
             return None;
         }
-        let same_clock =
-            own_time.len() == target.len() && own_time.iter().zip(target).all(|(a, b)| a == b);
+        let same_clock = own_time.len() == target.len() && own_time.iter().zip(target).all(|(a, b)| a == b);
         let mut out = BTreeMap::new();
         for c in columns {
             let y = &t.columns[c];
@@ -926,37 +799,22 @@ impl Importer<'_> {
                     self.problems.field(
                         path,
                         &format!("imus.{imu}"),
-                        format!(
-                            "calibrates an IMU the trial does not have (segments: {})",
-                            segments.join(", ")
-                        ),
+                        format!("calibrates an IMU the trial does not have (segments: {})", segments.join(", ")),
                     );
                 }
             }
             for s in &m.segments {
                 match cal.imus.get(&s.name) {
-                    None => self.problems.field(
+                    None => self.problems.field(path, "imus", format!("has no model for segment {:?}", s.name)),
+                    Some(imu) if imu.needs_temperature() && s.temperature_column.is_none() => self.problems.field(
                         path,
-                        "imus",
-                        format!("has no model for segment {:?}", s.name),
+                        &format!("imus.{}", s.name),
+                        format!("has temperature terms, but segment {:?} has no temperature_column", s.name),
                     ),
-                    Some(imu) if imu.needs_temperature() && s.temperature_column.is_none() => {
-                        self.problems.field(
-                            path,
-                            &format!("imus.{}", s.name),
-                            format!(
-                                "has temperature terms, but segment {:?} has no temperature_column",
-                                s.name
-                            ),
-                        )
-                    }
                     Some(_) => {
                         if let Some(tc) = &s.temperature_column {
-                            let temps = self
-                                .tables
-                                .get(&m.imu.file)
-                                .and_then(|t| t.as_ref())
-                                .and_then(|t| t.columns.get(tc));
+                            let temps =
+                                self.tables.get(&m.imu.file).and_then(|t| t.as_ref()).and_then(|t| t.columns.get(tc));
                             if let Some(temps) = temps {
                                 let lo = temps.iter().copied().fold(f64::INFINITY, f64::min);
                                 let hi = temps.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -979,11 +837,7 @@ impl Importer<'_> {
 
 /// Parse CSV bytes: a header row, then numeric rows. Every bad cell and ragged row is reported.
 fn parse_csv(file: &str, bytes: &[u8], problems: &mut Problems) -> Option<Table> {
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .flexible(true)
-        .trim(csv::Trim::All)
-        .from_reader(bytes);
+    let mut reader = csv::ReaderBuilder::new().has_headers(true).flexible(true).trim(csv::Trim::All).from_reader(bytes);
     let headers: Vec<String> = match reader.headers() {
         Ok(h) => h.iter().map(str::to_string).collect(),
         Err(e) => {
@@ -1025,11 +879,7 @@ fn parse_csv(file: &str, bytes: &[u8], problems: &mut Problems) -> Option<Table>
             problems.row(
                 file,
                 row,
-                format!(
-                    "expected {} fields (as in the header), found {}",
-                    headers.len(),
-                    rec.len()
-                ),
+                format!("expected {} fields (as in the header), found {}", headers.len(), rec.len()),
             );
             continue;
         }
@@ -1068,36 +918,19 @@ fn parse_cell(cell: &str) -> Result<f64, String> {
 }
 
 fn truncate(s: &str) -> String {
-    if s.chars().count() > 24 {
-        s.chars().take(24).collect::<String>() + "…"
-    } else {
-        s.to_string()
-    }
+    if s.chars().count() > 24 { s.chars().take(24).collect::<String>() + "…" } else { s.to_string() }
 }
 
 /// Parse a table given as JSON columns.
-fn parse_columns(
-    file: &str,
-    cols: &BTreeMap<String, Vec<Value>>,
-    problems: &mut Problems,
-) -> Option<Table> {
+fn parse_columns(file: &str, cols: &BTreeMap<String, Vec<Value>>, problems: &mut Problems) -> Option<Table> {
     if cols.is_empty() {
         problems.file(file, "expected at least one column");
         return None;
     }
     let lens: BTreeSet<usize> = cols.values().map(Vec::len).collect();
     if lens.len() > 1 {
-        let desc: Vec<String> = cols
-            .iter()
-            .map(|(k, v)| format!("{k}: {}", v.len()))
-            .collect();
-        problems.file(
-            file,
-            format!(
-                "columns must have the same length, found {}",
-                desc.join(", ")
-            ),
-        );
+        let desc: Vec<String> = cols.iter().map(|(k, v)| format!("{k}: {}", v.len())).collect();
+        problems.file(file, format!("columns must have the same length, found {}", desc.join(", ")));
         return None;
     }
     if lens.iter().next().copied().unwrap_or(0) == 0 {
@@ -1112,10 +945,9 @@ fn parse_columns(
             .enumerate()
             .map(|(i, v)| {
                 let parsed = match v {
-                    Value::Number(n) => n
-                        .as_f64()
-                        .filter(|x| x.is_finite())
-                        .ok_or_else(|| "expected a finite number".to_string()),
+                    Value::Number(n) => {
+                        n.as_f64().filter(|x| x.is_finite()).ok_or_else(|| "expected a finite number".to_string())
+                    }
                     Value::Null => Err("missing value (null): expected a number".into()),
                     Value::String(s) => parse_cell(s.trim()),
                     other => Err(format!("expected a number, found {other}")),

@@ -281,9 +281,7 @@ impl TryFrom<String> for SignedAxis {
             "y" | "Y" => 1,
             "z" | "Z" => 2,
             _ => {
-                return Err(format!(
-                    "expected an axis such as \"+x\", \"-y\" or \"z\", found {s:?}"
-                ));
+                return Err(format!("expected an axis such as \"+x\", \"-y\" or \"z\", found {s:?}"));
             }
         };
         Ok(Self { axis, negative })
@@ -292,11 +290,7 @@ impl TryFrom<String> for SignedAxis {
 
 impl From<SignedAxis> for String {
     fn from(a: SignedAxis) -> String {
-        format!(
-            "{}{}",
-            if a.negative { '-' } else { '+' },
-            ["x", "y", "z"][a.axis]
-        )
+        format!("{}{}", if a.negative { '-' } else { '+' }, ["x", "y", "z"][a.axis])
     }
 }
 

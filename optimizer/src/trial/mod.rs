@@ -124,14 +124,7 @@ impl Trial {
 
     /// The IMU signals of a physical trial, unchanged (None for raw trials).
     pub fn physical_as_recorded(&self) -> Option<Vec<PhysicalImu>> {
-        (self.imu_format == ImuFormat::Physical).then(|| {
-            self.segments
-                .iter()
-                .map(|s| PhysicalImu {
-                    acc: s.acc.clone(),
-                    gyr: s.gyr.clone(),
-                })
-                .collect()
-        })
+        (self.imu_format == ImuFormat::Physical)
+            .then(|| self.segments.iter().map(|s| PhysicalImu { acc: s.acc.clone(), gyr: s.gyr.clone() }).collect())
     }
 }

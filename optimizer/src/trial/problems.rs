@@ -82,37 +82,17 @@ impl Problems {
 
     /// A problem about a whole file.
     pub fn file(&mut self, file: &str, message: impl Into<String>) {
-        self.push(
-            Location {
-                file: file.into(),
-                ..Default::default()
-            },
-            message,
-        );
+        self.push(Location { file: file.into(), ..Default::default() }, message);
     }
 
     /// A problem about a field of a manifest or calibration file.
     pub fn field(&mut self, file: &str, field: &str, message: impl Into<String>) {
-        self.push(
-            Location {
-                file: file.into(),
-                field: Some(field.into()),
-                ..Default::default()
-            },
-            message,
-        );
+        self.push(Location { file: file.into(), field: Some(field.into()), ..Default::default() }, message);
     }
 
     /// A problem about a whole column.
     pub fn column(&mut self, file: &str, column: &str, message: impl Into<String>) {
-        self.push(
-            Location {
-                file: file.into(),
-                column: Some(column.into()),
-                ..Default::default()
-            },
-            message,
-        );
+        self.push(Location { file: file.into(), column: Some(column.into()), ..Default::default() }, message);
     }
 
     /// A problem in a row (1-based, header = row 1) of a column; repeats are folded.
@@ -154,21 +134,12 @@ impl Problems {
             return;
         }
         self.row_index.insert(key, self.items.len());
-        self.items.push(Problem {
-            location: Location {
-                file: file.into(),
-                rows: vec![row],
-                ..Default::default()
-            },
-            message,
-        });
+        self.items
+            .push(Problem { location: Location { file: file.into(), rows: vec![row], ..Default::default() }, message });
     }
 
     pub fn push(&mut self, location: Location, message: impl Into<String>) {
-        self.items.push(Problem {
-            location,
-            message: message.into(),
-        });
+        self.items.push(Problem { location, message: message.into() });
     }
 
     pub fn extend(&mut self, other: impl IntoIterator<Item = Problem>) {
@@ -203,12 +174,7 @@ mod tests {
     fn repeated_cell_problems_fold() {
         let mut p = Problems::new();
         for row in 2..20 {
-            p.cell(
-                "imu.csv",
-                "trunk_acc_x",
-                row,
-                "expected a number, found text",
-            );
+            p.cell("imu.csv", "trunk_acc_x", row, "expected a number, found text");
         }
         p.cell("imu.csv", "trunk_acc_y", 4, "expected a number, found text");
         let v = p.into_vec();
@@ -219,9 +185,6 @@ mod tests {
             v[0].to_string(),
             "imu.csv, rows 2, 3, 4, 5, 6 and 13 more, column \"trunk_acc_x\": expected a number, found text"
         );
-        assert_eq!(
-            v[1].to_string(),
-            "imu.csv, row 4, column \"trunk_acc_y\": expected a number, found text"
-        );
+        assert_eq!(v[1].to_string(), "imu.csv, row 4, column \"trunk_acc_y\": expected a number, found text");
     }
 }

@@ -51,11 +51,7 @@ fn write_csv(path: &Path, t: &CsvTable) -> std::io::Result<()> {
         std::fs::create_dir_all(parent)?;
     }
     let n = t.columns.first().map_or(0, |c| c.2.len());
-    assert!(
-        t.columns.iter().all(|c| c.2.len() == n),
-        "{}: columns of different lengths",
-        t.file
-    );
+    assert!(t.columns.iter().all(|c| c.2.len() == n), "{}: columns of different lengths", t.file);
     let mut w = csv::Writer::from_path(path)?;
     w.write_record(t.columns.iter().map(|c| c.0.as_str()))?;
     let mut cells: Vec<String> = vec![String::new(); t.columns.len()];
@@ -74,9 +70,5 @@ fn format_number(v: f64, fmt: NumberFormat) -> String {
         NumberFormat::Decimals(d) => format!("{v:.d$}"),
     };
     // Avoid "-0" / "-0.000": the same value must always be written the same way.
-    if s.starts_with('-') && s[1..].bytes().all(|b| b == b'0' || b == b'.') {
-        s[1..].to_string()
-    } else {
-        s
-    }
+    if s.starts_with('-') && s[1..].bytes().all(|b| b == b'0' || b == b'.') { s[1..].to_string() } else { s }
 }

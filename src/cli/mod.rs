@@ -1,0 +1,8 @@
+//! One module per subcommand; each exposes its clap `Args` and `run`.
+
+pub mod anova;
+pub mod bench;
+pub mod serve;
+pub mod simulate;
+pub mod tune;
+pub mod validate;

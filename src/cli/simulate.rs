@@ -1,0 +1,8 @@
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct SimulateArgs {}
+
+pub fn run(_args: SimulateArgs) -> anyhow::Result<ExitCode> {
+    anyhow::bail!("kftune simulate is not built yet")
+}
