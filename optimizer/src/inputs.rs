@@ -16,19 +16,14 @@ use serde::{Deserialize, Serialize};
 use crate::trial::{PhysicalImu, SagittalMapping, Trial};
 
 /// How the gyro angle is initialised at a window start (a pinned convention, SPEC §6).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum InitialAngle {
     /// The accelerometer angle at the start sample (the paper's choice).
+    #[default]
     AtStart,
     /// The mean accelerometer angle over `samples` samples starting at the start sample.
     MeanOver { samples: usize },
-}
-
-impl Default for InitialAngle {
-    fn default() -> Self {
-        InitialAngle::AtStart
-    }
 }
 
 /// Settings of the input computation.

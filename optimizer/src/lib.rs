@@ -13,6 +13,11 @@
 //! [`trial::import`] reads; [`numeric`] holds the small numerical tools (spline, RNG) the
 //! others share.
 
+// Comparisons written `!(a > b)` are deliberate: they are true for NaN as well.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// The kernels and matrix code index several arrays with one loop variable on purpose.
+#![allow(clippy::needless_range_loop)]
+
 pub mod calibration;
 pub mod filters;
 pub mod ga;

@@ -375,7 +375,7 @@ fn check_rate(out: &mut Vec<(String, String)>, base: &str, r: &RateCorrection) {
                     && positive[axis].is_finite()
                     && negative[axis].is_finite())
                 {
-                    out.push((format!("{base}"), format!("axis {axis}: scales must be finite and positive")));
+                    out.push((base.to_string(), format!("axis {axis}: scales must be finite and positive")));
                 }
             }
         }

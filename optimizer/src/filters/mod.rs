@@ -1,1 +1,404 @@
-//! (in progress)
+//! The filters of SPEC §6 — Local, Matricial and Markovian Kalman filters — the simple peer
+//! (a complementary filter) and the gyro-only and accelerometer-only baselines, with a
+//! textbook dense implementation ([`dense`]) the fast kernels are checked against.
+//!
+//! Use [`PreparedInputs`] once per (trial, calibration), then [`evaluate`] one parameter
+//! vector, [`evaluate_many`] a batch (GA candidates; evaluated [`LANES`] at a time), or
+//! [`trace`] a run for plots.
+
+pub mod dense;
+pub mod kernels;
+pub mod params;
+pub mod prepared;
+
+use std::sync::OnceLock;
+
+use kernels::{ComplementaryLanes, GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
+pub use params::{
+    ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, InitialCovariance, SegmentModel,
+    Unreliable,
+};
+pub use prepared::{PreparedInputs, Run};
+
+pub use crate::metrics::{Evaluation, SegmentScore};
+
+/// Parameter vectors evaluated together by [`evaluate_many`] (f64 lanes of one AVX-512
+/// register; on narrower hardware the compiler splits them).
+pub const LANES: usize = 8;
+
+/// The baselines that need no tuning.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Baseline {
+    /// θ̂ = θg: the integrated gyroscope from the run's start.
+    GyroOnly,
+    /// θ̂ = θa: the accelerometer angle.
+    AccelOnly,
+}
+
+impl Baseline {
+    pub const ALL: [Baseline; 2] = [Baseline::GyroOnly, Baseline::AccelOnly];
+    pub fn name(self) -> &'static str {
+        match self {
+            Baseline::GyroOnly => "gyro-only",
+            Baseline::AccelOnly => "accel-only",
+        }
+    }
+}
+
+/// Evaluate one parameter vector over `run`.
+pub fn evaluate(data: &PreparedInputs, params: &FilterParams, conv: &Conventions, run: Run) -> Evaluation {
+    let scores = run_lanes::<1>(data, &[params], conv, run, None);
+    to_evaluation(data, params.kind(), &scores, 0)
+}
+
+/// Evaluate many parameter vectors of one filter over the same run, [`LANES`] at a time.
+/// Each result is bit-identical to [`evaluate`] of the same vector.
+pub fn evaluate_many(data: &PreparedInputs, params: &[FilterParams], conv: &Conventions, run: Run) -> Vec<Evaluation> {
+    let mut out = Vec::with_capacity(params.len());
+    for chunk in params.chunks(LANES) {
+        let refs: Vec<&FilterParams> = chunk.iter().collect();
+        let scores = run_lanes::<LANES>(data, &refs, conv, run, None);
+        for (lane, p) in chunk.iter().enumerate() {
+            out.push(to_evaluation(data, p.kind(), &scores, lane));
+        }
+    }
+    out
+}
+
+/// The per-sample output of one run, for plots.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct Trace {
+    /// First sample of the run (`init`); sample `k` of the trial is index `k − first_sample`.
+    pub first_sample: usize,
+    /// θ̂ per segment, degrees.
+    pub estimate_deg: Vec<Vec<f64>>,
+    /// Bit i set when segment i's accelerometer was in that step's update.
+    pub accel_mask: Vec<u32>,
+    pub evaluation: Evaluation,
+}
+
+/// Run one parameter vector and keep every sample's estimate and update flags.
+pub fn trace(data: &PreparedInputs, params: &FilterParams, conv: &Conventions, run: Run) -> Trace {
+    let mut buf = TraceBuffer::default();
+    let scores = run_lanes::<1>(data, &[params], conv, run, Some(&mut buf));
+    Trace {
+        first_sample: run.init,
+        estimate_deg: buf.estimate_deg,
+        accel_mask: buf.accel_mask,
+        evaluation: to_evaluation(data, params.kind(), &scores, 0),
+    }
+}
+
+/// A baseline's estimate over `run` (the gyro angle is initialised at `run.init`).
+pub fn baseline_trace(data: &PreparedInputs, baseline: Baseline, run: Run) -> Vec<Vec<f64>> {
+    let c = data.gyro_offsets(run.init);
+    (0..data.segments)
+        .map(|i| {
+            let s = &data.inputs.segments[i];
+            (run.init..run.end)
+                .map(|k| match baseline {
+                    Baseline::GyroOnly => s.integrated_deg[k] + c[i],
+                    Baseline::AccelOnly => s.accel_angle_deg[k],
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Score a baseline over `run`.
+pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) -> Evaluation {
+    let c = data.gyro_offsets(run.init);
+    let n = data.segments;
+    let scored = run.scored_len() as f64;
+    let segments: Vec<SegmentScore> = (0..n)
+        .map(|i| {
+            let (mut sq, mut abs) = (0.0, 0.0);
+            for k in run.score_start..run.end {
+                let err = match baseline {
+                    Baseline::GyroOnly => data.e[k * n + i] + c[i],
+                    Baseline::AccelOnly => data.d[k * n + i] + data.e[k * n + i],
+                };
+                sq += err * err;
+                abs += err.abs();
+            }
+            SegmentScore {
+                rmse_deg: (sq / scored).sqrt(),
+                me_deg: abs / scored,
+                accel_fraction: if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 },
+            }
+        })
+        .collect();
+    Evaluation::from_segments(segments, if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 })
+}
+
+fn to_evaluation<const L: usize>(
+    data: &PreparedInputs,
+    kind: FilterKind,
+    s: &LaneScores<L>,
+    lane: usize,
+) -> Evaluation {
+    let n = s.scored as f64;
+    let segments: Vec<SegmentScore> = (0..data.segments)
+        .map(|i| SegmentScore {
+            rmse_deg: (s.sum_sq[i][lane] / n).sqrt(),
+            me_deg: s.sum_abs[i][lane] / n,
+            accel_fraction: s.accel_used[i][lane] / n,
+        })
+        .collect();
+    // Local and complementary filters are one filter per segment: their accelerometer use is
+    // the mean over segments (as the paper reports it). The cooperative filters are one
+    // filter: the fraction of steps whose update used any accelerometer.
+    let accel = match kind {
+        FilterKind::Local | FilterKind::Complementary => {
+            segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64
+        }
+        FilterKind::Matricial | FilterKind::Markovian => s.any_used[lane] / n,
+    };
+    Evaluation::from_segments(segments, accel)
+}
+
+/// Kernel parameters of one batch.
+enum BatchLanes<const L: usize> {
+    Gated { joint: bool, lanes: GatedLanes<L> },
+    Markovian(MarkovianLanes<L>),
+    Complementary(ComplementaryLanes<L>),
+}
+
+fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
+    assert!(!params.is_empty() && params.len() <= L, "a batch holds 1..={L} parameter vectors");
+    let kind = params[0].kind();
+    assert!(params.iter().all(|p| p.kind() == kind), "a batch holds one filter kind");
+    let n = data.segments;
+    let t = data.dt;
+    // Pad the batch by repeating its last vector; padded lanes are computed and ignored.
+    let lane = |l: usize| params[l.min(params.len() - 1)];
+    let per_segment = |f: &dyn Fn(&FilterParams, usize) -> f64| -> Vec<[f64; L]> {
+        (0..n).map(|i| std::array::from_fn(|l| f(lane(l), i))).collect()
+    };
+    let p_theta: [f64; L] = std::array::from_fn(|l| lane(l).p_theta().unwrap_or(conv.p0.p_theta));
+    let p_b = [conv.p0.p_b; L];
+    let gated_model = |p: &FilterParams, i: usize| -> (SegmentModel, f64) {
+        match p {
+            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
+                (segments[i].model, segments[i].zeta)
+            }
+            _ => unreachable!("checked: one kind per batch"),
+        }
+    };
+    match kind {
+        FilterKind::Local | FilterKind::Matricial => BatchLanes::Gated {
+            joint: kind == FilterKind::Matricial,
+            lanes: GatedLanes {
+                segments: (0..n)
+                    .map(|i| {
+                        let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
+                            std::array::from_fn(|l| {
+                                let (m, z) = gated_model(lane(l), i);
+                                f(m, z)
+                            })
+                        };
+                        kernels::GatedSegmentLanes {
+                            qg: lane_of(&|m, _| t * m.sigma2_g),
+                            qb: lane_of(&|m, _| t * m.sigma2_bg),
+                            a: lane_of(&|m, _| 1.0 - t / m.tau_g),
+                            r: lane_of(&|m, _| m.sigma2_a),
+                            zeta: lane_of(&|_, z| z),
+                        }
+                    })
+                    .collect(),
+                p_theta,
+                p_b,
+            },
+        },
+        FilterKind::Markovian => {
+            let model = |p: &FilterParams, i: usize| match p {
+                FilterParams::Markovian { segments, .. } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            let joint_var = |p: &FilterParams, j: usize| match p {
+                FilterParams::Markovian { sigma2_e, .. } => sigma2_e[j],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            let zeta = |p: &FilterParams| match p {
+                FilterParams::Markovian { zeta, .. } => *zeta,
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::Markovian(MarkovianLanes {
+                qg: per_segment(&|p, i| t * model(p, i).sigma2_g),
+                qb: per_segment(&|p, i| t * model(p, i).sigma2_bg),
+                a: per_segment(&|p, i| 1.0 - t / model(p, i).tau_g),
+                r: per_segment(&|p, i| model(p, i).sigma2_a),
+                re: (0..data.joints).map(|j| std::array::from_fn(|l| joint_var(lane(l), j))).collect(),
+                zeta: std::array::from_fn(|l| zeta(lane(l))),
+                p_theta,
+                p_b,
+            })
+        }
+        FilterKind::Complementary => {
+            let seg = |p: &FilterParams, i: usize| match p {
+                FilterParams::Complementary { segments } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::Complementary(ComplementaryLanes {
+                kappa: per_segment(&|p, i| seg(p, i).kappa),
+                zeta: per_segment(&|p, i| seg(p, i).zeta),
+            })
+        }
+    }
+}
+
+#[inline(always)]
+fn run_kernel<const L: usize>(
+    data: &PreparedInputs,
+    lanes: &BatchLanes<L>,
+    conv: &Conventions,
+    run: Run,
+    trace: Option<&mut TraceBuffer>,
+) -> LaneScores<L> {
+    match lanes {
+        BatchLanes::Gated { joint: false, lanes } => {
+            kernels::gated::<L, false>(data, lanes, conv.unreliable, run, trace)
+        }
+        BatchLanes::Gated { joint: true, lanes } => kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace),
+        BatchLanes::Markovian(lanes) => kernels::markovian::<L>(data, lanes, conv.unreliable, run, trace),
+        BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
+    }
+}
+
+/// The instruction set the kernels are compiled for at run time. Results do not depend on
+/// it: Rust never fuses multiply-adds or approximates divisions on its own, so every lane
+/// performs the same IEEE operations on any of them (tested).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    Baseline,
+    Avx2,
+    Avx512,
+}
+
+/// The instruction set in use: the best the CPU has, unless `KFTUNE_SIMD=baseline|avx2`
+/// asks for less.
+pub fn isa() -> Isa {
+    static ISA: OnceLock<Isa> = OnceLock::new();
+    *ISA.get_or_init(|| {
+        let wanted = std::env::var("KFTUNE_SIMD").unwrap_or_default();
+        #[cfg(target_arch = "x86_64")]
+        {
+            let avx512 = std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("avx512vl");
+            let avx2 = std::arch::is_x86_feature_detected!("avx2");
+            match wanted.as_str() {
+                "baseline" => Isa::Baseline,
+                "avx2" if avx2 => Isa::Avx2,
+                _ if avx512 => Isa::Avx512,
+                _ if avx2 => Isa::Avx2,
+                _ => Isa::Baseline,
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = wanted;
+            Isa::Baseline
+        }
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq,avx512vl,avx2")]
+fn run_avx512<const L: usize>(
+    data: &PreparedInputs,
+    lanes: &BatchLanes<L>,
+    conv: &Conventions,
+    run: Run,
+    trace: Option<&mut TraceBuffer>,
+) -> LaneScores<L> {
+    run_kernel(data, lanes, conv, run, trace)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn run_avx2<const L: usize>(
+    data: &PreparedInputs,
+    lanes: &BatchLanes<L>,
+    conv: &Conventions,
+    run: Run,
+    trace: Option<&mut TraceBuffer>,
+) -> LaneScores<L> {
+    run_kernel(data, lanes, conv, run, trace)
+}
+
+fn run_with_isa<const L: usize>(
+    isa: Isa,
+    data: &PreparedInputs,
+    lanes: &BatchLanes<L>,
+    conv: &Conventions,
+    run: Run,
+    trace: Option<&mut TraceBuffer>,
+) -> LaneScores<L> {
+    match isa {
+        // SAFETY: `isa()` only reports an instruction set the CPU was detected to support.
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => unsafe { run_avx512(data, lanes, conv, run, trace) },
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => unsafe { run_avx2(data, lanes, conv, run, trace) },
+        _ => run_kernel(data, lanes, conv, run, trace),
+    }
+}
+
+/// Single runs (validation, traces) are few and take the portable path; batches of GA
+/// candidates take the widest instruction set.
+fn run_lanes<const L: usize>(
+    data: &PreparedInputs,
+    params: &[&FilterParams],
+    conv: &Conventions,
+    run: Run,
+    trace: Option<&mut TraceBuffer>,
+) -> LaneScores<L> {
+    let lanes = build_lanes::<L>(data, params, conv);
+    if L == 1 {
+        run_kernel(data, &lanes, conv, run, trace)
+    } else {
+        run_with_isa(isa(), data, &lanes, conv, run, trace)
+    }
+}
+
+/// [`evaluate_many`] on a chosen instruction set (for tests and benchmarks); `None` when the
+/// CPU lacks it.
+pub fn evaluate_many_with(
+    isa: Isa,
+    data: &PreparedInputs,
+    params: &[FilterParams],
+    conv: &Conventions,
+    run: Run,
+) -> Option<Vec<Evaluation>> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let ok = match isa {
+            Isa::Baseline => true,
+            Isa::Avx2 => std::arch::is_x86_feature_detected!("avx2"),
+            Isa::Avx512 => {
+                std::arch::is_x86_feature_detected!("avx512f")
+                    && std::arch::is_x86_feature_detected!("avx512dq")
+                    && std::arch::is_x86_feature_detected!("avx512vl")
+            }
+        };
+        if !ok {
+            return None;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    if isa != Isa::Baseline {
+        return None;
+    }
+    let mut out = Vec::with_capacity(params.len());
+    for chunk in params.chunks(LANES) {
+        let refs: Vec<&FilterParams> = chunk.iter().collect();
+        let lanes = build_lanes::<LANES>(data, &refs, conv);
+        let scores = run_with_isa(isa, data, &lanes, conv, run, None);
+        for (lane, p) in chunk.iter().enumerate() {
+            out.push(to_evaluation(data, p.kind(), &scores, lane));
+        }
+    }
+    Some(out)
+}

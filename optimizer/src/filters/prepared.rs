@@ -1,0 +1,107 @@
+//! Filter inputs rearranged for the kernels: everything that does not depend on the
+//! parameters is computed once per (trial, calibration), laid out sample-major so a step
+//! reads one contiguous row.
+//!
+//! With Ω the integrated rate and c = θ₀ − Ω[init] the window's gyro offset
+//! (see [`crate::inputs`]), the error-state filters need per step only
+//!
+//! * the innovation base `d = θa − Ω`, so that `z = θa − θg = d − c`;
+//! * the error base `e = Ω − θ_ref`, so that `θ̂ − θ_ref = e + c + Δθ̂`;
+//! * ρ, and for the Markovian filter the most reliable IMU Θ and ρ_min;
+//! * the joint base `je = θe − s(Ω_p − Ω_d) − offset`, so that
+//!   `ze = θe − (s(θg_p − θg_d) + offset) = je − s(c_p − c_d)`.
+
+use crate::inputs::FilterInputs;
+
+/// Precomputed, parameter-independent kernel inputs.
+#[derive(Clone, Debug)]
+pub struct PreparedInputs {
+    pub inputs: FilterInputs,
+    pub segments: usize,
+    pub joints: usize,
+    pub len: usize,
+    pub dt: f64,
+    /// `d[k * segments + i]`.
+    pub d: Vec<f64>,
+    /// `e[k * segments + i]`.
+    pub e: Vec<f64>,
+    /// `rho[k * segments + i]`.
+    pub rho: Vec<f64>,
+    /// Θ[k]: the segment with the smallest ρ (lowest index on ties).
+    pub most_reliable: Vec<u16>,
+    /// ρ_min[k].
+    pub rho_min: Vec<f64>,
+    /// `je[k * joints + j]`.
+    pub je: Vec<f64>,
+    /// Per joint: (proximal, distal, sign).
+    pub joint_links: Vec<(usize, usize, f64)>,
+}
+
+/// Which samples a filter run covers: it starts at `init` (x = 0, P = P₀, gyro angle
+/// initialised there), runs to `end` (exclusive) and is scored on `score_start..end`.
+/// A `cold` run has `init == score_start`; a `warm` run starts earlier.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Run {
+    pub init: usize,
+    pub score_start: usize,
+    pub end: usize,
+}
+
+impl Run {
+    pub fn cold(start: usize, end: usize) -> Self {
+        Self { init: start, score_start: start, end }
+    }
+
+    pub fn scored_len(&self) -> usize {
+        self.end - self.score_start
+    }
+
+    pub fn check(&self, len: usize) -> Result<(), String> {
+        if self.init <= self.score_start && self.score_start < self.end && self.end <= len {
+            Ok(())
+        } else {
+            Err(format!(
+                "invalid run: need init ≤ score_start < end ≤ {len}, found init {}, score_start {}, end {}",
+                self.init, self.score_start, self.end
+            ))
+        }
+    }
+}
+
+impl PreparedInputs {
+    pub fn new(inputs: FilterInputs) -> Self {
+        let n = inputs.segments.len();
+        let nj = inputs.joints.len();
+        let len = inputs.len();
+        let mut d = Vec::with_capacity(len * n);
+        let mut e = Vec::with_capacity(len * n);
+        let mut rho = Vec::with_capacity(len * n);
+        let mut most_reliable = Vec::with_capacity(len);
+        let mut rho_min = Vec::with_capacity(len);
+        let mut je = Vec::with_capacity(len * nj);
+        for k in 0..len {
+            let mut best = (0u16, f64::INFINITY);
+            for (i, s) in inputs.segments.iter().enumerate() {
+                d.push(s.accel_angle_deg[k] - s.integrated_deg[k]);
+                e.push(s.integrated_deg[k] - s.reference_deg[k]);
+                rho.push(s.reliability[k]);
+                if s.reliability[k] < best.1 {
+                    best = (i as u16, s.reliability[k]);
+                }
+            }
+            most_reliable.push(best.0);
+            rho_min.push(best.1);
+            for j in &inputs.joints {
+                let omega = |i: usize| inputs.segments[i].integrated_deg[k];
+                je.push(j.angle_deg[k] - j.sign * (omega(j.proximal) - omega(j.distal)) - j.offset_deg);
+            }
+        }
+        let joint_links = inputs.joints.iter().map(|j| (j.proximal, j.distal, j.sign)).collect();
+        Self { segments: n, joints: nj, len, dt: inputs.dt, d, e, rho, most_reliable, rho_min, je, joint_links, inputs }
+    }
+
+    /// The gyro offsets c = θ₀ − Ω[init] of every segment for a run initialised at `init`.
+    pub fn gyro_offsets(&self, init: usize) -> Vec<f64> {
+        (0..self.segments).map(|i| self.inputs.gyro_offset_deg(i, init)).collect()
+    }
+}

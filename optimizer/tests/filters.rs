@@ -1,0 +1,332 @@
+//! The filters against independent checks: the dense textbook reference, the Matricial =
+//! Local equivalence, the DARE, the Markovian coupling, covariance health, and bit-identical
+//! batching across lanes and instruction sets.
+
+mod common;
+
+use nalgebra::{DMatrix, DVector};
+use optimizer::filters::dense::{self, DenseKalman};
+use optimizer::filters::{
+    Baseline, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, Isa, PreparedInputs, Run,
+    SegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many, evaluate_many_with, trace,
+};
+use optimizer::inputs::FilterInputs;
+use optimizer::numeric::SeededRng;
+
+fn log_uniform(rng: &mut SeededRng, lo: f64, hi: f64) -> f64 {
+    10f64.powf(rng.uniform_in(lo.log10(), hi.log10()))
+}
+
+fn random_model(rng: &mut SeededRng) -> SegmentModel {
+    SegmentModel {
+        sigma2_g: log_uniform(rng, 1e-3, 10.0),
+        sigma2_bg: log_uniform(rng, 1e-5, 1.0),
+        tau_g: log_uniform(rng, 0.5, 500.0),
+        sigma2_a: log_uniform(rng, 0.01, 100.0),
+    }
+}
+
+/// Random parameters of `kind`, with ζ spread so that gating is sometimes on, sometimes off.
+fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -> FilterParams {
+    let n = inputs.segments.len();
+    let gated = |rng: &mut SeededRng| GatedSegmentModel { model: random_model(rng), zeta: log_uniform(rng, 0.01, 3.0) };
+    match kind {
+        FilterKind::Local => FilterParams::Local { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None },
+        FilterKind::Matricial => {
+            FilterParams::Matricial { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
+        }
+        FilterKind::Markovian => FilterParams::Markovian {
+            segments: (0..n).map(|_| random_model(rng)).collect(),
+            sigma2_e: (0..inputs.joints.len()).map(|_| log_uniform(rng, 0.01, 10.0)).collect(),
+            zeta: log_uniform(rng, 0.01, 3.0),
+            p_theta: None,
+        },
+        FilterKind::Complementary => FilterParams::Complementary {
+            segments: (0..n)
+                .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(rng, 0.01, 3.0) })
+                .collect(),
+        },
+    }
+}
+
+fn max_abs_diff(a: &[Vec<f64>], b: &[Vec<f64>]) -> f64 {
+    a.iter().zip(b).flat_map(|(x, y)| x.iter().zip(y).map(|(p, q)| (p - q).abs())).fold(0.0, f64::max)
+}
+
+#[test]
+fn fast_kernels_match_the_dense_reference_on_random_parameters() {
+    let inputs = common::synthetic_inputs(11, 4, 1300);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(5, 0);
+    for unreliable in [Unreliable::Skip, Unreliable::Zero] {
+        let conv = Conventions { unreliable, ..Conventions::default() };
+        for kind in FilterKind::KALMAN {
+            for trial in 0..12 {
+                let params = random_params(kind, &mut rng, &inputs);
+                let (init, end) = (50 + 37 * trial, 50 + 37 * trial + 750);
+                let fast = trace(&data, &params, &conv, Run::cold(init, end));
+                let slow = dense::run(&inputs, &params, &conv, init, end, false);
+                let diff = max_abs_diff(&fast.estimate_deg, &slow.estimate_deg);
+                assert!(diff < 1e-9, "{kind} {unreliable:?} trial {trial}: max |fast − dense| = {diff:e}");
+                assert_eq!(
+                    fast.accel_mask, slow.accel_mask,
+                    "{kind} {unreliable:?} trial {trial}: update flags differ"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn matricial_is_four_local_filters_under_the_joint_gating_rule() {
+    let inputs = common::synthetic_inputs(3, 4, 900);
+    let mut rng = SeededRng::new(8, 0);
+    let conv = Conventions::default();
+    for _ in 0..5 {
+        let FilterParams::Matricial { segments, .. } = random_params(FilterKind::Matricial, &mut rng, &inputs) else {
+            unreachable!()
+        };
+        let matricial = dense::run(
+            &inputs,
+            &FilterParams::Matricial { segments: segments.clone(), p_theta: None },
+            &conv,
+            10,
+            900,
+            true,
+        );
+        // Four independent 2-state dense filters fed the Matricial filter's gating decisions.
+        let models: Vec<SegmentModel> = segments.iter().map(|s| s.model).collect();
+        for i in 0..4 {
+            let mut kf = DenseKalman::for_segments(&[models[i]], inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+            let theta_g = inputs.gyro_angle_deg(i, 10, 900);
+            for (step, k) in (10..900).enumerate() {
+                if k > 10 {
+                    kf.predict();
+                    if matricial.accel_mask[step] & (1 << i) != 0 {
+                        let z = inputs.segments[i].accel_angle_deg[k] - theta_g[step];
+                        kf.update(
+                            &DMatrix::from_row_slice(1, 2, &[1.0, 0.0]),
+                            &DVector::from_element(1, z),
+                            &DVector::from_element(1, models[i].sigma2_a),
+                        );
+                    }
+                }
+                let est = theta_g[step] + kf.x[0];
+                assert!((est - matricial.estimate_deg[i][step]).abs() < 1e-9, "segment {i} step {step}");
+            }
+        }
+        // Its covariance stays block-diagonal.
+        for p in &matricial.covariances {
+            for r in 0..8 {
+                for c in 0..8 {
+                    if r / 2 != c / 2 {
+                        assert_eq!(p[(r, c)], 0.0);
+                    }
+                }
+            }
+        }
+        // And an update happens only with at least two reliable IMUs.
+        assert!(matricial.accel_mask.iter().all(|m| *m == 0 || m.count_ones() >= 2));
+    }
+}
+
+/// The stabilising solution of the filtering DARE P = F P Fᵀ − F P Hᵀ (H P Hᵀ + R)⁻¹ H P Fᵀ + Q
+/// by the structure-preserving doubling algorithm (independent of the filter's recursion).
+fn dare_doubling(f: &DMatrix<f64>, h: &DMatrix<f64>, q: &DMatrix<f64>, r: f64) -> DMatrix<f64> {
+    let m = f.nrows();
+    let mut a = f.transpose();
+    let mut g = h.transpose() * h / r;
+    let mut x = q.clone();
+    for _ in 0..60 {
+        let w = (DMatrix::identity(m, m) + &g * &x).try_inverse().unwrap();
+        let a_next = &a * &w * &a;
+        let g_next = &g + &a * &w * &g * a.transpose();
+        let x_next = &x + a.transpose() * &x * &w * &a;
+        a = a_next;
+        g = g_next;
+        x = x_next;
+    }
+    x
+}
+
+#[test]
+fn local_gain_converges_to_the_dare_solution_when_every_step_updates() {
+    let inputs = common::synthetic_inputs(2, 1, 30000);
+    let model = SegmentModel { sigma2_g: 0.05, sigma2_bg: 0.002, tau_g: 40.0, sigma2_a: 2.0 };
+    let params = FilterParams::Local { segments: vec![GatedSegmentModel { model, zeta: 1e9 }], p_theta: None };
+    let conv = Conventions::default();
+    let run = dense::run(&inputs, &params, &conv, 0, 30000, true);
+    assert!(run.accel_mask[1..].iter().all(|&m| m == 1));
+    let dt = inputs.dt;
+    let kf = DenseKalman::for_segments(&[model], dt, conv.p0.p_theta, conv.p0.p_b);
+    let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    let p_prior = dare_doubling(&kf.f, &h, &kf.gqg, model.sigma2_a);
+    let s = p_prior[(0, 0)] + model.sigma2_a;
+    let gain = [p_prior[(0, 0)] / s, p_prior[(1, 0)] / s];
+    // The filter's a-posteriori P after the last update, predicted once, is the a-priori
+    // P of the DARE.
+    let last = run.covariances.last().unwrap();
+    let prior = &kf.f * last * kf.f.transpose() + &kf.gqg;
+    let s_f = prior[(0, 0)] + model.sigma2_a;
+    let gain_f = [prior[(0, 0)] / s_f, prior[(1, 0)] / s_f];
+    for i in 0..2 {
+        assert!(
+            (gain[i] - gain_f[i]).abs() < 1e-10 * gain[i].abs().max(1e-12),
+            "gain {i}: DARE {} vs filter {}",
+            gain[i],
+            gain_f[i]
+        );
+    }
+    // The fast kernel reaches the same steady state (its estimates equal the dense ones).
+    let data = PreparedInputs::new(inputs.clone());
+    let fast = trace(&data, &params, &conv, Run::cold(0, 30000));
+    assert!(max_abs_diff(&fast.estimate_deg, &run.estimate_deg) < 1e-9);
+}
+
+#[test]
+fn markovian_one_reliable_imu_plus_joints_corrects_every_segment() {
+    // Every gyro has a 1.5 deg/s bias; only segment 2's accelerometer is ever reliable.
+    let mut inputs = common::synthetic_inputs(21, 4, 1500);
+    for (i, s) in inputs.segments.iter_mut().enumerate() {
+        let truth: Vec<f64> = s.reference_deg.clone();
+        let rate: Vec<f64> = s.rate_deg_s.iter().map(|w| w + 1.5).collect();
+        s.integrated_deg = optimizer::inputs::integrate_trapezoidal(&rate, inputs.dt);
+        s.rate_deg_s = rate;
+        s.reliability = vec![if i == 2 { 0.01 } else { 5.0 }; truth.len()];
+        if i == 2 {
+            s.accel_angle_deg = truth;
+        }
+    }
+    let data = PreparedInputs::new(inputs.clone());
+    let model = SegmentModel { sigma2_g: 0.05, sigma2_bg: 0.01, tau_g: 100.0, sigma2_a: 0.5 };
+    let markovian =
+        FilterParams::Markovian { segments: vec![model; 4], sigma2_e: vec![0.1; 3], zeta: 0.5, p_theta: None };
+    let local = FilterParams::Local { segments: vec![GatedSegmentModel { model, zeta: 0.5 }; 4], p_theta: None };
+    let conv = Conventions::default();
+    let run = Run { init: 0, score_start: 500, end: 1500 };
+    let gyro = evaluate_baseline(&data, Baseline::GyroOnly, run);
+    let mk = evaluate(&data, &markovian, &conv, run);
+    let lo = evaluate(&data, &local, &conv, run);
+    for i in 0..4 {
+        assert!(gyro.segments[i].rmse_deg > 10.0, "the bias drifts every gyro angle");
+        assert!(mk.segments[i].rmse_deg < 1.0, "segment {i}: Markovian {} deg", mk.segments[i].rmse_deg);
+        if i != 2 {
+            assert!(lo.segments[i].rmse_deg > 10.0, "Local cannot correct segment {i} without its accelerometer");
+        }
+    }
+    // The accelerometer used is always segment 2's.
+    assert!((mk.segments[2].accel_fraction - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn covariance_stays_symmetric_positive_definite_over_long_runs() {
+    let inputs = common::synthetic_inputs(4, 4, 20000);
+    let mut rng = SeededRng::new(13, 0);
+    let conv = Conventions::default();
+    for kind in FilterKind::KALMAN {
+        let params = random_params(kind, &mut rng, &inputs);
+        let run = dense::run(&inputs, &params, &conv, 0, 20000, true);
+        for (k, p) in run.covariances.iter().enumerate().step_by(97) {
+            let asym = (p - p.transpose()).abs().max();
+            assert!(asym <= 1e-12 * p.abs().max(), "{kind} step {k}: asymmetry {asym:e}");
+            assert!(p.clone().cholesky().is_some(), "{kind} step {k}: P not positive definite");
+        }
+        // The fast kernel follows the reference over the whole run.
+        let data = PreparedInputs::new(inputs.clone());
+        let fast = trace(&data, &params, &conv, Run::cold(0, 20000));
+        assert!(max_abs_diff(&fast.estimate_deg, &run.estimate_deg) < 1e-8, "{kind}");
+    }
+}
+
+#[test]
+fn batches_are_bit_identical_to_single_runs_on_every_instruction_set() {
+    let inputs = common::synthetic_inputs(9, 4, 1000);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(17, 0);
+    for unreliable in [Unreliable::Skip, Unreliable::Zero] {
+        let conv = Conventions { unreliable, ..Conventions::default() };
+        for kind in FilterKind::ALL {
+            let params: Vec<FilterParams> = (0..19).map(|_| random_params(kind, &mut rng, &inputs)).collect();
+            let run = Run { init: 100, score_start: 150, end: 900 };
+            let single: Vec<_> = params.iter().map(|p| evaluate(&data, p, &conv, run)).collect();
+            assert_eq!(evaluate_many(&data, &params, &conv, run), single, "{kind}");
+            for isa in [Isa::Baseline, Isa::Avx2, Isa::Avx512] {
+                if let Some(batch) = evaluate_many_with(isa, &data, &params, &conv, run) {
+                    assert_eq!(batch, single, "{kind} on {isa:?}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn complementary_filter_matches_its_definition() {
+    let inputs = common::synthetic_inputs(6, 3, 800);
+    let data = PreparedInputs::new(inputs.clone());
+    let segs = vec![
+        ComplementarySegment { kappa: 0.05, zeta: 0.3 },
+        ComplementarySegment { kappa: 0.2, zeta: 1.0 },
+        ComplementarySegment { kappa: 1.0, zeta: 0.1 },
+    ];
+    let params = FilterParams::Complementary { segments: segs.clone() };
+    let tr = trace(&data, &params, &Conventions::default(), Run::cold(20, 800));
+    for (i, s) in segs.iter().enumerate() {
+        // θ̂ follows the gyro increments and moves κ of the way to θa at reliable steps.
+        let seg = &inputs.segments[i];
+        let mut est = seg.accel_angle_deg[20];
+        for (step, k) in (20..800).enumerate() {
+            if k > 20 {
+                est += seg.integrated_deg[k] - seg.integrated_deg[k - 1];
+                if seg.reliability[k] <= s.zeta {
+                    est += s.kappa * (seg.accel_angle_deg[k] - est);
+                }
+            }
+            assert!((est - tr.estimate_deg[i][step]).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn baselines_are_the_raw_angles() {
+    let inputs = common::synthetic_inputs(6, 2, 500);
+    let data = PreparedInputs::new(inputs.clone());
+    let run = Run::cold(100, 400);
+    let gyro = evaluate_baseline(&data, Baseline::GyroOnly, run);
+    let accel = evaluate_baseline(&data, Baseline::AccelOnly, run);
+    for i in 0..2 {
+        let s = &inputs.segments[i];
+        let g = inputs.gyro_angle_deg(i, 100, 400);
+        assert!((gyro.segments[i].rmse_deg - optimizer::metrics::rmse(&g, &s.reference_deg[100..400])).abs() < 1e-9);
+        assert!(
+            (accel.segments[i].rmse_deg
+                - optimizer::metrics::rmse(&s.accel_angle_deg[100..400], &s.reference_deg[100..400]))
+            .abs()
+                < 1e-9
+        );
+        assert!(
+            (accel.segments[i].me_deg
+                - optimizer::metrics::mean_abs_error(&s.accel_angle_deg[100..400], &s.reference_deg[100..400]))
+            .abs()
+                < 1e-9
+        );
+    }
+}
+
+#[test]
+fn metrics_of_a_trace_agree_with_its_estimates() {
+    let inputs = common::synthetic_inputs(7, 4, 900);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(1, 0);
+    for kind in FilterKind::ALL {
+        let p = random_params(kind, &mut rng, &inputs);
+        let run = Run { init: 50, score_start: 150, end: 850 };
+        let tr = trace(&data, &p, &Conventions::default(), run);
+        for i in 0..4 {
+            let est = &tr.estimate_deg[i][100..];
+            let r = optimizer::metrics::rmse(est, &inputs.segments[i].reference_deg[150..850]);
+            assert!((r - tr.evaluation.segments[i].rmse_deg).abs() < 1e-9, "{kind} segment {i}");
+            let used = tr.accel_mask[100..].iter().filter(|m| **m & (1 << i) != 0).count() as f64 / 700.0;
+            assert!((used - tr.evaluation.segments[i].accel_fraction).abs() < 1e-12);
+        }
+    }
+}
