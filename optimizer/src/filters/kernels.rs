@@ -37,7 +37,6 @@ pub struct LaneScores<const L: usize> {
     pub scored: usize,
 }
 
-
 /// Per-step output of a single run, for plots: estimates and which accelerometers were used.
 #[derive(Clone, Debug, Default)]
 pub struct TraceBuffer {

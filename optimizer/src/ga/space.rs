@@ -1,0 +1,291 @@
+//! The search space: which parameters a filter has, their bounds and scales, and the map
+//! from genes in `[0, 1]` to typed [`FilterParams`].
+//!
+//! # Default bounds (per segment unless stated; all log₁₀-scaled except ζ and κ)
+//!
+//! | parameter | bounds | why |
+//! |---|---|---|
+//! | σ²g (deg²/s) | 1e-5 … 1e2 | MEMS angle random walk is 1e-4…3e-3 deg²/s; the filter's σ²g also absorbs scale and model errors during gait, which can be orders of magnitude larger |
+//! | σ²bg (deg²/s³) | 1e-8 … 1e1 | in-run bias drift of MEMS gyros (rate random walk 1e-6…1e-3) up to fast bias changes from temperature and velocity-dependent errors |
+//! | τg (s) | 0.1 … 1e4 | from a bias that decorrelates within a stride to one that is constant over the trial |
+//! | σ²a (deg²) | 1e-3 … 1e3 | accelerometer-angle noise of a static MEMS sensor (≈0.1°) up to the tens of degrees motion adds during gait |
+//! | ζ (m/s²), linear | 0.01 … 3 | ρ = \|‖a‖ − g\| is a few hundredths of m/s² at rest (noise) and several m/s² in swing; 3 m/s² already admits strongly dynamic samples |
+//! | σ²e (deg², per joint) | 1e-4 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play |
+//! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
+//! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
+//!
+//! Tuned values within 1 % (in gene space) of a bound are flagged: the bound, not the data,
+//! decided them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::filters::{ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel};
+
+/// How a gene maps onto a parameter between its bounds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scale {
+    /// value = lo · (hi/lo)^gene
+    Log,
+    /// value = lo + (hi − lo) · gene
+    Linear,
+}
+
+/// One tunable parameter.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParameterDef {
+    /// e.g. `trunk.sigma2_g`, `knee.sigma2_e`, `zeta`.
+    pub name: String,
+    pub lo: f64,
+    pub hi: f64,
+    pub scale: Scale,
+}
+
+impl ParameterDef {
+    pub fn decode(&self, gene: f64) -> f64 {
+        let g = gene.clamp(0.0, 1.0);
+        match self.scale {
+            Scale::Log => self.lo * (self.hi / self.lo).powf(g),
+            Scale::Linear => self.lo + (self.hi - self.lo) * g,
+        }
+    }
+
+    pub fn encode(&self, value: f64) -> f64 {
+        let g = match self.scale {
+            Scale::Log => (value / self.lo).ln() / (self.hi / self.lo).ln(),
+            Scale::Linear => (value - self.lo) / (self.hi - self.lo),
+        };
+        g.clamp(0.0, 1.0)
+    }
+}
+
+/// An ordered list of parameters: the coordinates of a gene vector.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParameterSpace {
+    pub parameters: Vec<ParameterDef>,
+}
+
+impl ParameterSpace {
+    pub fn dimension(&self) -> usize {
+        self.parameters.len()
+    }
+
+    pub fn decode(&self, genes: &[f64]) -> Vec<f64> {
+        self.parameters.iter().zip(genes).map(|(p, g)| p.decode(*g)).collect()
+    }
+
+    /// Names of the parameters whose gene lies within `margin` of 0 or 1.
+    pub fn at_bounds(&self, genes: &[f64], margin: f64) -> Vec<String> {
+        self.parameters
+            .iter()
+            .zip(genes)
+            .filter(|(_, g)| **g <= margin || **g >= 1.0 - margin)
+            .map(|(p, g)| format!("{} ({} bound)", p.name, if *g <= margin { "lower" } else { "upper" }))
+            .collect()
+    }
+}
+
+/// Bounds of the parameter kinds (see the module documentation for the reasons).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Bounds {
+    pub sigma2_g: (f64, f64),
+    pub sigma2_bg: (f64, f64),
+    pub tau_g: (f64, f64),
+    pub sigma2_a: (f64, f64),
+    pub zeta: (f64, f64),
+    pub sigma2_e: (f64, f64),
+    pub p_theta: (f64, f64),
+    pub kappa: (f64, f64),
+}
+
+impl Default for Bounds {
+    fn default() -> Self {
+        Self {
+            sigma2_g: (1e-5, 1e2),
+            sigma2_bg: (1e-8, 1e1),
+            tau_g: (0.1, 1e4),
+            sigma2_a: (1e-3, 1e3),
+            zeta: (0.01, 3.0),
+            sigma2_e: (1e-4, 1e2),
+            p_theta: (1e-3, 1e3),
+            kappa: (1e-4, 1.0),
+        }
+    }
+}
+
+impl Bounds {
+    /// Each bound pair must be finite, ordered, and positive where the scale is logarithmic.
+    pub fn check(&self) -> Result<(), String> {
+        let all = [
+            ("sigma2_g", self.sigma2_g, true),
+            ("sigma2_bg", self.sigma2_bg, true),
+            ("tau_g", self.tau_g, true),
+            ("sigma2_a", self.sigma2_a, true),
+            ("zeta", self.zeta, false),
+            ("sigma2_e", self.sigma2_e, true),
+            ("p_theta", self.p_theta, true),
+            ("kappa", self.kappa, true),
+        ];
+        for (name, (lo, hi), log) in all {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(format!("bounds.{name}: expected finite lo < hi, found ({lo}, {hi})"));
+            }
+            if (log || name == "zeta") && lo <= 0.0 {
+                return Err(format!("bounds.{name}: the lower bound must be positive, found {lo}"));
+            }
+        }
+        if self.kappa.1 > 1.0 {
+            return Err(format!("bounds.kappa: the upper bound must be at most 1, found {}", self.kappa.1));
+        }
+        Ok(())
+    }
+}
+
+/// The search space of one filter on a trial with given segments and joints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FilterSpace {
+    pub kind: FilterKind,
+    pub segments: Vec<String>,
+    pub joints: Vec<String>,
+    pub tune_p_theta: bool,
+    pub space: ParameterSpace,
+}
+
+impl FilterSpace {
+    pub fn new(kind: FilterKind, segments: &[String], joints: &[String], bounds: &Bounds, tune_p_theta: bool) -> Self {
+        let def = |name: String, (lo, hi): (f64, f64), scale| ParameterDef { name, lo, hi, scale };
+        let mut p = Vec::new();
+        let kalman_model = |p: &mut Vec<ParameterDef>, s: &str| {
+            p.push(def(format!("{s}.sigma2_g"), bounds.sigma2_g, Scale::Log));
+            p.push(def(format!("{s}.sigma2_bg"), bounds.sigma2_bg, Scale::Log));
+            p.push(def(format!("{s}.tau_g"), bounds.tau_g, Scale::Log));
+            p.push(def(format!("{s}.sigma2_a"), bounds.sigma2_a, Scale::Log));
+        };
+        match kind {
+            FilterKind::Local | FilterKind::Matricial => {
+                for s in segments {
+                    kalman_model(&mut p, s);
+                    p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
+                }
+            }
+            FilterKind::Markovian => {
+                for s in segments {
+                    kalman_model(&mut p, s);
+                }
+                for j in joints {
+                    p.push(def(format!("{j}.sigma2_e"), bounds.sigma2_e, Scale::Log));
+                }
+                p.push(def("zeta".into(), bounds.zeta, Scale::Linear));
+            }
+            FilterKind::Complementary => {
+                for s in segments {
+                    p.push(def(format!("{s}.kappa"), bounds.kappa, Scale::Log));
+                    p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
+                }
+            }
+        }
+        let tune_p_theta = tune_p_theta && kind.is_kalman();
+        if tune_p_theta {
+            p.push(def("p_theta".into(), bounds.p_theta, Scale::Log));
+        }
+        Self {
+            kind,
+            segments: segments.to_vec(),
+            joints: joints.to_vec(),
+            tune_p_theta,
+            space: ParameterSpace { parameters: p },
+        }
+    }
+
+    pub fn dimension(&self) -> usize {
+        self.space.dimension()
+    }
+
+    /// Genes → typed parameters.
+    pub fn params(&self, genes: &[f64]) -> FilterParams {
+        let v = self.space.decode(genes);
+        let n = self.segments.len();
+        let model =
+            |o: usize| SegmentModel { sigma2_g: v[o], sigma2_bg: v[o + 1], tau_g: v[o + 2], sigma2_a: v[o + 3] };
+        let p_theta = self.tune_p_theta.then(|| v[v.len() - 1]);
+        match self.kind {
+            FilterKind::Local | FilterKind::Matricial => {
+                let segments = (0..n).map(|i| GatedSegmentModel { model: model(5 * i), zeta: v[5 * i + 4] }).collect();
+                if self.kind == FilterKind::Local {
+                    FilterParams::Local { segments, p_theta }
+                } else {
+                    FilterParams::Matricial { segments, p_theta }
+                }
+            }
+            FilterKind::Markovian => FilterParams::Markovian {
+                segments: (0..n).map(|i| model(4 * i)).collect(),
+                sigma2_e: (0..self.joints.len()).map(|j| v[4 * n + j]).collect(),
+                zeta: v[4 * n + self.joints.len()],
+                p_theta,
+            },
+            FilterKind::Complementary => FilterParams::Complementary {
+                segments: (0..n).map(|i| ComplementarySegment { kappa: v[2 * i], zeta: v[2 * i + 1] }).collect(),
+            },
+        }
+    }
+
+    /// Typed parameters → genes (values outside the bounds are clamped).
+    pub fn genes(&self, params: &FilterParams) -> Vec<f64> {
+        let mut values = Vec::with_capacity(self.dimension());
+        let push_model =
+            |values: &mut Vec<f64>, m: &SegmentModel| values.extend([m.sigma2_g, m.sigma2_bg, m.tau_g, m.sigma2_a]);
+        match params {
+            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
+                for s in segments {
+                    push_model(&mut values, &s.model);
+                    values.push(s.zeta);
+                }
+            }
+            FilterParams::Markovian { segments, sigma2_e, zeta, .. } => {
+                for s in segments {
+                    push_model(&mut values, s);
+                }
+                values.extend(sigma2_e);
+                values.push(*zeta);
+            }
+            FilterParams::Complementary { segments } => {
+                for s in segments {
+                    values.extend([s.kappa, s.zeta]);
+                }
+            }
+        }
+        if self.tune_p_theta {
+            values.push(params.p_theta().unwrap_or(crate::filters::InitialCovariance::default().p_theta));
+        }
+        self.space.parameters.iter().zip(values).map(|(p, v)| p.encode(v)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn genes_round_trip_through_parameters() {
+        let segs: Vec<String> = ["trunk", "thigh", "shank", "foot"].map(String::from).to_vec();
+        let joints: Vec<String> = ["hip", "knee", "ankle"].map(String::from).to_vec();
+        for kind in FilterKind::ALL {
+            let space = FilterSpace::new(kind, &segs, &joints, &Bounds::default(), true);
+            let genes: Vec<f64> = (0..space.dimension()).map(|i| (i as f64 * 0.137).fract()).collect();
+            let back = space.genes(&space.params(&genes));
+            for (a, b) in genes.iter().zip(&back) {
+                assert!((a - b).abs() < 1e-12, "{kind}");
+            }
+            assert!(space.params(&genes).check(4, 3).is_ok());
+        }
+    }
+
+    #[test]
+    fn log_scale_maps_midpoint_to_geometric_mean() {
+        let p = ParameterDef { name: "x".into(), lo: 1e-4, hi: 1.0, scale: Scale::Log };
+        assert!((p.decode(0.5) - 1e-2).abs() < 1e-15);
+        assert_eq!(p.decode(0.0), 1e-4);
+        assert_eq!(p.decode(1.0), 1.0);
+    }
+}

@@ -1,0 +1,146 @@
+//! Study configuration: what to tune, how, and with which protocol (SPEC §7, §13).
+
+use serde::{Deserialize, Serialize};
+
+use crate::filters::{Conventions, FilterKind};
+use crate::ga::GaConfig;
+use crate::ga::space::Bounds;
+use crate::protocol::Protocol;
+
+/// How each window's filter is started (SPEC §7).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Initialisation {
+    /// The paper's: each window starts a fresh filter, gyro angle from the accelerometer.
+    #[default]
+    Cold,
+    /// The filter runs from the start of its half and only the window is scored — what a
+    /// controller that has been on for a while sees.
+    Warm,
+}
+
+/// How calibrations enter the repeated-measures ANOVA.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CalibrationFactor {
+    /// One level per protocol group (`simplified`, `complex`, …), averaging the calibrations
+    /// in each — the paper's choice.
+    #[default]
+    ByGroup,
+    /// One level per calibration.
+    AllLevels,
+}
+
+/// Statistics settings.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StatisticsConfig {
+    pub calibration_factor: CalibrationFactor,
+    /// Filters in the ANOVA; empty means the study's Kalman filters.
+    pub filters: Vec<FilterKind>,
+}
+
+/// Everything that defines a study besides its trials.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StudyConfig {
+    /// Filters to tune (default: local, matricial, markovian and the complementary peer).
+    pub filters: Vec<FilterKind>,
+    /// Calibrations by name; empty means all the trial carries.
+    pub calibrations: Vec<String>,
+    /// The seed every random draw of the study flows from.
+    pub seed: u64,
+    pub ga: GaConfig,
+    pub protocol: Protocol,
+    pub initialisation: Initialisation,
+    pub conventions: Conventions,
+    pub bounds: Bounds,
+    /// Let the GA tune p_θ (P₀'s angle variance) too.
+    pub tune_p_theta: bool,
+    pub statistics: StatisticsConfig,
+}
+
+impl Default for StudyConfig {
+    fn default() -> Self {
+        Self {
+            filters: FilterKind::ALL.to_vec(),
+            calibrations: Vec::new(),
+            seed: 1,
+            ga: GaConfig::default(),
+            protocol: Protocol::default(),
+            initialisation: Initialisation::Cold,
+            conventions: Conventions::default(),
+            bounds: Bounds::default(),
+            tune_p_theta: false,
+            statistics: StatisticsConfig::default(),
+        }
+    }
+}
+
+/// A problem with a study configuration, naming the field.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConfigProblem {
+    pub field: String,
+    pub message: String,
+}
+
+impl std::fmt::Display for ConfigProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.field, self.message)
+    }
+}
+
+impl StudyConfig {
+    /// Problems with the settings on their own (the trial-dependent checks are in `Study::new`).
+    pub fn check(&self) -> Vec<ConfigProblem> {
+        let mut out: Vec<ConfigProblem> = Vec::new();
+        let mut push = |field: &str, message: String| out.push(ConfigProblem { field: field.into(), message });
+        if self.filters.is_empty() {
+            push("filters", "expected at least one filter".into());
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for f in &self.filters {
+            if !seen.insert(*f) {
+                push("filters", format!("{f} is listed twice"));
+            }
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for c in &self.calibrations {
+            if !seen.insert(c) {
+                push("calibrations", format!("{c} is listed twice"));
+            }
+        }
+        for (f, m) in self.ga.check() {
+            push(&f, m);
+        }
+        for (f, m) in self.protocol.check() {
+            push(&f, m);
+        }
+        if let Err(m) = self.bounds.check() {
+            let (f, m) =
+                m.split_once(": ").map(|(a, b)| (a.to_string(), b.to_string())).unwrap_or(("bounds".into(), m));
+            push(&f, m);
+        }
+        let c = &self.conventions;
+        if !(c.gravity.is_finite() && c.gravity > 0.0) {
+            push("conventions.gravity", format!("expected a positive number, found {}", c.gravity));
+        }
+        if !(c.p0.p_theta.is_finite() && c.p0.p_theta > 0.0) {
+            push("conventions.p0.p_theta", format!("expected a positive number, found {}", c.p0.p_theta));
+        }
+        if !(c.p0.p_b.is_finite() && c.p0.p_b > 0.0) {
+            push("conventions.p0.p_b", format!("expected a positive number, found {}", c.p0.p_b));
+        }
+        if let crate::inputs::InitialAngle::MeanOver { samples } = c.initial_angle {
+            if samples == 0 {
+                push("conventions.initial_angle.samples", "expected at least 1 sample".into());
+            }
+        }
+        for f in &self.statistics.filters {
+            if !self.filters.contains(f) {
+                push("statistics.filters", format!("{f} is not among the study's filters"));
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,281 @@
+//! The study's result: tuned parameters, validation evaluations, aggregated results,
+//! baselines, Table 1, convergence and statistics — the JSON of SPEC §13.
+
+use serde::{Deserialize, Serialize};
+
+use super::config::StudyConfig;
+use super::table::Table1;
+use super::{GaRunResult, Study};
+use crate::filters::{FilterKind, FilterParams};
+use crate::ga::{GenerationRecord, StopReason};
+use crate::metrics::Evaluation;
+use crate::protocol::Layout;
+
+/// Version of the result document.
+pub const STUDY_FORMAT_VERSION: u32 = 1;
+
+/// How near a bound (in gene space) a tuned value is flagged.
+pub const BOUND_MARGIN: f64 = 0.01;
+
+/// One trial of the study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrialSummary {
+    pub name: String,
+    pub samples: usize,
+    pub sample_rate_hz: f64,
+    pub duration_s: f64,
+    pub segments: Vec<String>,
+    pub joints: Vec<String>,
+    /// (calibration, protocol group)
+    pub calibrations: Vec<(String, String)>,
+    pub layout: Layout,
+}
+
+/// One tuned parameter set.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ParameterSet {
+    pub trial: String,
+    pub filter: FilterKind,
+    pub calibration: String,
+    /// Optimisation start point, 0-based.
+    pub start: usize,
+    /// The GA's best cost: mean over segments of the RMSE on the optimisation window.
+    pub training_rmse_deg: f64,
+    pub values: FilterParams,
+    /// Parameters tuned onto (within 1 % of) a bound.
+    pub at_bounds: Vec<String>,
+    pub stop: StopReason,
+    pub generations: usize,
+    pub evaluations: usize,
+}
+
+/// One validation of one parameter set on one segment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvaluationRecord {
+    pub trial: String,
+    pub filter: FilterKind,
+    pub calibration: String,
+    pub opt_start: usize,
+    pub val_start: usize,
+    pub segment: String,
+    pub rmse_deg: f64,
+    pub me_deg: f64,
+    pub accel_fraction: f64,
+}
+
+/// One baseline on one validation window and segment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BaselineRecord {
+    pub trial: String,
+    pub baseline: crate::filters::Baseline,
+    pub calibration: String,
+    pub val_start: usize,
+    pub segment: String,
+    pub rmse_deg: f64,
+    pub me_deg: f64,
+}
+
+/// Aggregate over the evaluations of one method × calibration × segment (`segment` is
+/// `"mean"` for the mean over segments, whose `accel_fraction_mean` is the filter-level use).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResultRow {
+    /// A filter name or a baseline name (`gyro-only`, `accel-only`).
+    pub filter: String,
+    pub calibration: String,
+    pub segment: String,
+    pub rmse_deg_mean: f64,
+    pub rmse_deg_sd: f64,
+    pub me_deg_mean: f64,
+    pub accel_fraction_mean: f64,
+    /// Number of evaluations aggregated (36 per trial for a filter, 6 for a baseline).
+    pub n: usize,
+}
+
+/// Best cost per generation of one GA run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConvergenceRecord {
+    pub trial: String,
+    pub filter: FilterKind,
+    pub calibration: String,
+    pub start: usize,
+    pub history: Vec<GenerationRecord>,
+}
+
+/// The whole result.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StudyResult {
+    pub format_version: u32,
+    pub config: StudyConfig,
+    pub trials: Vec<TrialSummary>,
+    pub parameters: Vec<ParameterSet>,
+    /// Filters and baselines, aggregated.
+    pub results: Vec<ResultRow>,
+    pub evaluations: Vec<EvaluationRecord>,
+    pub baselines: Vec<BaselineRecord>,
+    pub table1: Table1,
+    pub convergence: Vec<ConvergenceRecord>,
+    /// Repeated-measures ANOVA of the validation RMSEs (SPEC §8.2–8.3), when computable.
+    pub statistics: serde_json::Value,
+    pub notes: Vec<String>,
+}
+
+/// Mean and sample standard deviation (0 for a single value).
+pub fn mean_sd(x: &[f64]) -> (f64, f64) {
+    let n = x.len() as f64;
+    let mean = x.iter().sum::<f64>() / n;
+    if x.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f64>() / (n - 1.0);
+    (mean, var.sqrt())
+}
+
+pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
+    let trial_names: Vec<String> = study.trials.iter().map(|t| t.name.clone()).collect();
+    let segments: Vec<String> = study.trials[0].segments.iter().map(|s| s.name.clone()).collect();
+    let mut parameters = Vec::new();
+    let mut evaluations = Vec::new();
+    let mut convergence = Vec::new();
+    // (filter, calibration) → validation evaluations of all its parameter sets.
+    let mut per_method: Vec<((String, String), Vec<Evaluation>)> = Vec::new();
+    let mut push_eval = |key: (String, String), e: Evaluation| {
+        if let Some((_, v)) = per_method.iter_mut().find(|(k, _)| *k == key) {
+            v.push(e);
+        } else {
+            per_method.push((key, vec![e]));
+        }
+    };
+    for run in runs {
+        let spec = &run.spec;
+        let space = study.space(spec.filter);
+        let state = &run.outcome_state;
+        parameters.push(ParameterSet {
+            trial: trial_names[spec.trial].clone(),
+            filter: spec.filter,
+            calibration: spec.calibration.clone(),
+            start: spec.start,
+            training_rmse_deg: state.best_cost,
+            values: space.params(&state.best_genes),
+            at_bounds: space.space.at_bounds(&state.best_genes, BOUND_MARGIN),
+            stop: run.stop,
+            generations: state.generation,
+            evaluations: state.evaluations,
+        });
+        convergence.push(ConvergenceRecord {
+            trial: trial_names[spec.trial].clone(),
+            filter: spec.filter,
+            calibration: spec.calibration.clone(),
+            start: spec.start,
+            history: state.history.clone(),
+        });
+        for (v, e) in study.validate(run).into_iter().enumerate() {
+            for (i, s) in e.segments.iter().enumerate() {
+                evaluations.push(EvaluationRecord {
+                    trial: trial_names[spec.trial].clone(),
+                    filter: spec.filter,
+                    calibration: spec.calibration.clone(),
+                    opt_start: spec.start,
+                    val_start: v,
+                    segment: segments[i].clone(),
+                    rmse_deg: s.rmse_deg,
+                    me_deg: s.me_deg,
+                    accel_fraction: s.accel_fraction,
+                });
+            }
+            push_eval((spec.filter.name().to_string(), spec.calibration.clone()), e);
+        }
+    }
+    let mut baselines = Vec::new();
+    for (t, name) in trial_names.iter().enumerate() {
+        for c in study.calibrations() {
+            for (b, v, e) in study.baselines(t, c) {
+                for (i, s) in e.segments.iter().enumerate() {
+                    baselines.push(BaselineRecord {
+                        trial: name.clone(),
+                        baseline: b,
+                        calibration: c.clone(),
+                        val_start: v,
+                        segment: segments[i].clone(),
+                        rmse_deg: s.rmse_deg,
+                        me_deg: s.me_deg,
+                    });
+                }
+                push_eval((b.name().to_string(), c.clone()), e);
+            }
+        }
+    }
+    let mut results = Vec::new();
+    for ((method, calibration), evals) in &per_method {
+        for (i, seg) in segments.iter().enumerate() {
+            let rmse: Vec<f64> = evals.iter().map(|e| e.segments[i].rmse_deg).collect();
+            let me: Vec<f64> = evals.iter().map(|e| e.segments[i].me_deg).collect();
+            let acc: Vec<f64> = evals.iter().map(|e| e.segments[i].accel_fraction).collect();
+            let (m, sd) = mean_sd(&rmse);
+            results.push(ResultRow {
+                filter: method.clone(),
+                calibration: calibration.clone(),
+                segment: seg.clone(),
+                rmse_deg_mean: m,
+                rmse_deg_sd: sd,
+                me_deg_mean: mean_sd(&me).0,
+                accel_fraction_mean: mean_sd(&acc).0,
+                n: evals.len(),
+            });
+        }
+        let rmse: Vec<f64> = evals.iter().map(|e| e.mean_rmse_deg).collect();
+        let me: Vec<f64> =
+            evals.iter().map(|e| e.segments.iter().map(|s| s.me_deg).sum::<f64>() / e.segments.len() as f64).collect();
+        let acc: Vec<f64> = evals.iter().map(|e| e.accel_fraction).collect();
+        let (m, sd) = mean_sd(&rmse);
+        results.push(ResultRow {
+            filter: method.clone(),
+            calibration: calibration.clone(),
+            segment: "mean".into(),
+            rmse_deg_mean: m,
+            rmse_deg_sd: sd,
+            me_deg_mean: mean_sd(&me).0,
+            accel_fraction_mean: mean_sd(&acc).0,
+            n: evals.len(),
+        });
+    }
+    let trials: Vec<_> = (0..study.trials.len()).map(|t| study.trial_summary(t)).collect();
+    let table1 =
+        Table1::from_results(&results, &segments, study.calibrations(), &study.config.filters, &trials[0].calibrations);
+    let mut notes = vec![format!(
+        "Initialisation: {}. Conventions: gating {}, gyro integration trapezoidal, initial gyro angle {:?}, P0 = diag({}, {}), unreliable accelerometers: {:?}.",
+        match study.config.initialisation {
+            super::Initialisation::Cold => "cold (a fresh filter at each window start, as in the paper)",
+            super::Initialisation::Warm =>
+                "warm (the filter runs from the start of its half; only the window is scored)",
+        },
+        "rho <= zeta",
+        study.config.conventions.initial_angle,
+        study.config.conventions.p0.p_theta,
+        study.config.conventions.p0.p_b,
+        study.config.conventions.unreliable,
+    )];
+    let flagged: Vec<String> = parameters
+        .iter()
+        .filter(|p| !p.at_bounds.is_empty())
+        .map(|p| format!("{} {} start {}: {}", p.filter, p.calibration, p.start, p.at_bounds.join(", ")))
+        .collect();
+    if !flagged.is_empty() {
+        notes.push(format!(
+            "Parameters tuned onto a bound (the bound, not the data, decided them): {}",
+            flagged.join("; ")
+        ));
+    }
+    StudyResult {
+        format_version: STUDY_FORMAT_VERSION,
+        config: study.config.clone(),
+        trials,
+        parameters,
+        results,
+        evaluations,
+        baselines,
+        table1,
+        convergence,
+        statistics: serde_json::Value::Null,
+        notes,
+    }
+}
