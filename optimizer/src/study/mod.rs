@@ -245,7 +245,7 @@ impl Study {
         resume: Option<GaState>,
         observer: &mut dyn Observer,
         cancel: &Cancellation,
-    ) -> Result<GaRunResult, GaState> {
+    ) -> Result<GaRunResult, Box<GaState>> {
         let window = self.layouts[spec.trial].optimisation[spec.start];
         let problem = FilterProblem {
             data: self.prepared(spec.trial, &spec.calibration),
@@ -260,7 +260,7 @@ impl Study {
         };
         let outcome = ga.run(&problem, state, observer, cancel);
         match outcome.stop {
-            StopReason::Cancelled => Err(outcome.state),
+            StopReason::Cancelled => Err(Box::new(outcome.state)),
             stop => Ok(GaRunResult { spec: spec.clone(), outcome_state: outcome.state, stop }),
         }
     }
