@@ -101,7 +101,7 @@ pub fn text_report(result: &RmAnova) -> String {
     out.push('\n');
 
     let approximation = match result.mauchly_approximation {
-        MauchlyApproximation::SecondOrder => "second-order corrected chi-square, as R's mauchly.test and SPSS",
+        MauchlyApproximation::SecondOrder => "chi-square with the second-order correction, as R's mauchly.test",
         MauchlyApproximation::FirstOrder => "plain chi-square approximation",
     };
     let mut mauchly = Table::new(
@@ -225,9 +225,6 @@ fn pairwise_table(family: &PairwiseFamily, percent: &str) -> Table {
             num(c.ci_upper),
         ]);
     }
-    table.footnotes.push(format!(
-        "Family: {}; Sig. and intervals are Bonferroni-adjusted for {} comparison(s).",
-        family.family, family.family_size
-    ));
+    table.footnotes.push(format!("Family: {}; Sig. and intervals are adjusted.", family.family));
     table
 }
