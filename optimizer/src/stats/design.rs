@@ -398,6 +398,8 @@ pub(crate) fn build_from_entries(
         data[(*s, cell_number(index, &level_counts))] = value.unwrap_or(f64::NAN);
     }
     let factors = factor_names.iter().zip(levels).map(|(name, lv)| Factor { name: name.clone(), levels: lv }).collect();
+    // The checks above cover everything `new` checks, so this cannot fail; should they ever
+    // drift apart, the caller still gets a message rather than a panic.
     RmDesign::new(factors, subjects, data)
         .map_err(|e| InvalidTable { problems: vec![TableProblem::Unreadable { message: e.to_string() }] })
 }
