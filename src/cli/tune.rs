@@ -176,6 +176,8 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     for note in &result.notes {
         println!("note: {note}");
     }
+    println!();
+    print!("{}", result.statistics.to_text());
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&result)?;
         std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;

@@ -2,7 +2,7 @@
 //! corrections, estimated marginal means of every effect, pairwise and simple pairwise
 //! comparisons, and the notes any display of it must carry.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::contrasts::all_effects;
 use super::design::{Factor, RmDesign};
@@ -42,7 +42,7 @@ impl Default for RmAnovaOptions {
 }
 
 /// The result of [`rm_anova`]; `--json` prints it as is.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RmAnova {
     pub factors: Vec<Factor>,
     pub subjects: Vec<String>,

@@ -8,7 +8,7 @@
 //! SD/√n, and intervals use t(n − 1). This is what SPSS's EMMEANS gives for such a design.
 
 use nalgebra::DMatrix;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::design::{RmDesign, cell_multi_index, cell_number};
 use super::distributions::{t_quantile, t_two_sided_p};
@@ -16,7 +16,7 @@ use super::error::StatsError;
 use super::rm_anova::effect_name;
 
 /// The estimated marginal mean of one cell of an effect.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CellMean {
     /// The level of each of the effect's factors, in the effect's factor order.
     pub levels: Vec<String>,
@@ -27,7 +27,7 @@ pub struct CellMean {
 }
 
 /// Estimated marginal means of every cell of one effect (C order over its factors).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EffectMeans {
     pub effect: String,
     pub factors: Vec<String>,
@@ -38,7 +38,7 @@ pub struct EffectMeans {
 }
 
 /// A paired comparison of two levels of a factor.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairwiseComparison {
     pub level_i: String,
     pub level_j: String,
@@ -57,14 +57,14 @@ pub struct PairwiseComparison {
 }
 
 /// The level of another factor a family of simple comparisons is restricted to.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct WithinLevel {
     pub factor: String,
     pub level: String,
 }
 
 /// One family of pairwise comparisons, the unit of the Bonferroni correction.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairwiseFamily {
     /// The factor whose levels are compared.
     pub factor: String,
@@ -75,7 +75,7 @@ pub struct PairwiseFamily {
     pub family: String,
     /// Number of comparisons m the p-values were multiplied by.
     pub family_size: usize,
-    pub adjustment: &'static str,
+    pub adjustment: String,
     pub confidence_level: f64,
     pub comparisons: Vec<PairwiseComparison>,
 }
@@ -190,7 +190,7 @@ pub fn pairwise_comparisons(
         within: None,
         family: format!("pairwise comparisons of levels of `{factor}`, {m} comparison{}, Bonferroni", plural(m)),
         family_size: m,
-        adjustment: "bonferroni",
+        adjustment: "bonferroni".into(),
         confidence_level,
         comparisons,
     })
@@ -233,7 +233,7 @@ pub fn simple_pairwise_comparisons(
                     plural(m)
                 ),
                 family_size: m,
-                adjustment: "bonferroni",
+                adjustment: "bonferroni".into(),
                 confidence_level,
                 comparisons,
             }

@@ -41,7 +41,7 @@ impl MauchlyApproximation {
 ///
 /// For an effect with df₁ = 1 there is one contrast, sphericity holds trivially: W = 1 and
 /// `applicable` is false, with no χ² and no p (SPSS prints W = 1, df 0 and leaves Sig. blank).
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MauchlyTest {
     pub applicable: bool,
     /// `None` only when the contrast scores have no variance at all (tr S = 0). Zero when S
@@ -66,7 +66,7 @@ pub struct MauchlyTest {
 }
 
 /// An F test with degrees of freedom multiplied by a sphericity ε.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CorrectedTest {
     pub epsilon: f64,
     pub df1: f64,
@@ -78,7 +78,7 @@ pub struct CorrectedTest {
 }
 
 /// The test of one main effect or interaction.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EffectTest {
     /// `A`, `A:B`, … (factor names joined by `:` in design order).
     pub effect: String,

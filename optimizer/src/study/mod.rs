@@ -11,6 +11,7 @@
 
 pub mod config;
 pub mod result;
+pub mod statistics;
 pub mod table;
 
 use std::collections::BTreeMap;

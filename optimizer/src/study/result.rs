@@ -114,8 +114,8 @@ pub struct StudyResult {
     pub baselines: Vec<BaselineRecord>,
     pub table1: Table1,
     pub convergence: Vec<ConvergenceRecord>,
-    /// Repeated-measures ANOVA of the validation RMSEs (SPEC §8.2–8.3), when computable.
-    pub statistics: serde_json::Value,
+    /// Repeated-measures ANOVA of the validation RMSEs (SPEC §8.2–8.3).
+    pub statistics: super::statistics::StudyStatistics,
     pub notes: Vec<String>,
 }
 
@@ -241,6 +241,17 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
     let trials: Vec<_> = (0..study.trials.len()).map(|t| study.trial_summary(t)).collect();
     let table1 =
         Table1::from_results(&results, &segments, study.calibrations(), &study.config.filters, &trials[0].calibrations);
+    let stats_filters: Vec<FilterKind> = if study.config.statistics.filters.is_empty() {
+        study.config.filters.iter().copied().filter(|f| f.is_kalman()).collect()
+    } else {
+        study.config.statistics.filters.clone()
+    };
+    let statistics = super::statistics::study_statistics(
+        &evaluations,
+        &trials,
+        &stats_filters,
+        study.config.statistics.calibration_factor,
+    );
     let mut notes = vec![format!(
         "Initialisation: {}. Conventions: gating {}, gyro integration trapezoidal, initial gyro angle {:?}, P0 = diag({}, {}), unreliable accelerometers: {:?}.",
         match study.config.initialisation {
@@ -275,7 +286,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         baselines,
         table1,
         convergence,
-        statistics: serde_json::Value::Null,
+        statistics,
         notes,
     }
 }
