@@ -1,8 +1,122 @@
+//! `kftune bench`: evaluations per second per filter (SPEC §14), and optionally the wall
+//! time of the default study.
+//!
+//! An evaluation is one filter over one 15 s window at 50 Hz (750 samples, 4 segments) with
+//! one parameter vector. Parameter vectors are drawn uniformly in gene space (as the GA's
+//! first generation is), so gating and divergence behave as they do during tuning.
+
+use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use optimizer::filters::{FilterKind, LANES, PreparedInputs, evaluate, evaluate_many, isa};
+use optimizer::ga::Cancellation;
+use optimizer::numeric::SeededRng;
+use optimizer::study::{Study, StudyConfig};
+use optimizer::trial::import::{ImportOptions, import_dir};
 
 #[derive(clap::Args)]
-pub struct BenchArgs {}
+pub struct BenchArgs {
+    /// Trial directory to measure on (default: the bundled trial).
+    #[arg(long)]
+    pub trial: Option<PathBuf>,
+    /// Seconds of measurement per filter and mode.
+    #[arg(long, default_value_t = 2.0)]
+    pub seconds: f64,
+    /// Also time the default study (all filters, all calibrations) on all threads.
+    #[arg(long)]
+    pub study: bool,
+}
 
-pub fn run(_args: BenchArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("kftune bench is not built yet")
+/// SPEC §14 targets per core.
+fn target(kind: FilterKind) -> Option<f64> {
+    match kind {
+        FilterKind::Local => Some(120_000.0),
+        FilterKind::Matricial => Some(100_000.0),
+        FilterKind::Markovian => Some(20_000.0),
+        FilterKind::Complementary => None,
+    }
+}
+
+pub fn default_trial_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("datasets/bundled-walk")
+}
+
+/// Repeat `work` (which returns the evaluations it did) for at least `seconds`.
+fn rate(seconds: f64, mut work: impl FnMut() -> usize) -> f64 {
+    work(); // warm caches and the instruction-set dispatch
+    let start = Instant::now();
+    let mut n = 0;
+    while start.elapsed().as_secs_f64() < seconds {
+        n += work();
+    }
+    n as f64 / start.elapsed().as_secs_f64()
+}
+
+pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
+    let dir = args.trial.clone().unwrap_or_else(default_trial_dir);
+    let trial = import_dir(&dir, &ImportOptions::default()).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let config = StudyConfig::default();
+    let calibration = trial.calibration_names().into_iter().next().context("the trial has no calibration")?;
+    let study = Study::new(vec![trial], StudyConfig { calibrations: vec![calibration.clone()], ..config.clone() })
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let window = study.layout(0).optimisation[0];
+    let run = study.run_of(&window);
+    let data: &PreparedInputs = study.prepared(0, &calibration);
+    println!(
+        "kftune bench: {} ({calibration}), window {} samples × {} segments, one thread, instruction set {:?}, batches of {LANES}",
+        study.trials[0].name,
+        window.len(),
+        data.segments,
+        isa()
+    );
+    for kind in FilterKind::ALL {
+        let space = study.space(kind);
+        let mut rng = SeededRng::new(2016, 0);
+        let params: Vec<_> =
+            (0..64).map(|_| space.params(&(0..space.dimension()).map(|_| rng.uniform()).collect::<Vec<_>>())).collect();
+        let conv = study.config.conventions;
+        let batched = rate(args.seconds, || {
+            std::hint::black_box(evaluate_many(data, &params, &conv, run));
+            params.len()
+        });
+        let single = rate(args.seconds / 2.0, || {
+            for p in &params[..8] {
+                std::hint::black_box(evaluate(data, p, &conv, run));
+            }
+            8
+        });
+        let verdict = match target(kind) {
+            Some(t) => format!("target ≥ {t:.0}: {}", if batched >= t { "met" } else { "NOT met" }),
+            None => "no target".into(),
+        };
+        println!(
+            "{:<13} {:>10.0} evaluations/s ({verdict}; one vector at a time: {single:.0}/s)",
+            kind.name(),
+            batched
+        );
+    }
+    if args.study {
+        let trial = study.trials[0].clone();
+        let full = Study::new(vec![trial], StudyConfig { filters: FilterKind::KALMAN.to_vec(), ..config })
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let start = Instant::now();
+        let result = full.run_all(&|_| {}, &Cancellation::new()).map_err(|_| anyhow::anyhow!("cancelled"))?;
+        let secs = start.elapsed().as_secs_f64();
+        let evaluations: usize =
+            result.parameters.iter().map(|p| p.evaluations).sum::<usize>() + result.parameters.len() * 6;
+        println!(
+            "study: {} GA runs (3 filters × {} calibrations × 6 starts, population {}, {} generations) + {} validations in {secs:.2} s on {} threads ({:.0} evaluations/s; SPEC §14 target < 10 s: {})",
+            result.parameters.len(),
+            full.calibrations().len(),
+            full.config.ga.population,
+            full.config.ga.generations,
+            result.parameters.len() * 6,
+            rayon::current_num_threads(),
+            evaluations as f64 / secs,
+            if secs < 10.0 { "met" } else { "NOT met" }
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }

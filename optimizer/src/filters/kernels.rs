@@ -320,9 +320,12 @@ pub struct MarkovianLanes<const L: usize> {
 pub const MARKOVIAN_MAX_SEGMENTS: usize = 8;
 
 /// Apply one scalar measurement row with two non-zero entries `h[ia] = ha`, `h[ib] = hb`
-/// (`ib` may equal `ia` with `hb = 0`) to the state `x` and symmetric `P`, weighted per lane
-/// by `apply` (1.0: update, 0.0: leave unchanged; exact 0/1 weights make the arithmetic
+/// (`ib` may equal `ia` with `hb = 0`) to the state `x` and the covariance `P`, weighted per
+/// lane by `apply` (1.0: update, 0.0: leave unchanged; exact 0/1 weights make the arithmetic
 /// equal to a branch while vectorising across lanes).
+///
+/// Only the upper triangle of `P` (`p[r][c]` with r ≤ c) is read or written: P is symmetric
+/// by construction, and half the memory traffic is saved.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
 fn scalar_update<const L: usize, const M: usize>(
@@ -336,36 +339,37 @@ fn scalar_update<const L: usize, const M: usize>(
     r: &[f64; L],
     apply: &[f64; L],
 ) {
-    // v = P hᵀ
+    // v = P hᵀ, reading P(row, c) from the upper triangle.
+    let upper = |p: &[[[f64; L]; M]; M], row: usize, col: usize| if row <= col { p[row][col] } else { p[col][row] };
     let mut v = [[0.0f64; L]; M];
     for row in 0..M {
-        let (pa, pb) = (&p[row][ia], &p[row][ib]);
+        let (pa, pb) = (upper(p, row, ia), upper(p, row, ib));
         for l in 0..L {
             v[row][l] = ha * pa[l] + hb * pb[l];
         }
     }
-    // g = apply / S, so K = v·g is zero where the row is not applied.
+    // g = apply / S, so the gain K = v·g is zero where the row is not applied.
     let mut g = [0.0; L];
-    let mut nu = [0.0; L];
+    let mut g_nu = [0.0; L];
     for l in 0..L {
         let s = ha * v[ia][l] + hb * v[ib][l] + r[l];
         g[l] = apply[l] / s;
-        nu[l] = z[l] - (ha * x[ia][l] + hb * x[ib][l]);
+        g_nu[l] = g[l] * (z[l] - (ha * x[ia][l] + hb * x[ib][l]));
     }
+    // x⁺ = x + K ν; w = K = v·g.
+    let mut w = [[0.0f64; L]; M];
     for row in 0..M {
         for l in 0..L {
-            x[row][l] += v[row][l] * g[l] * nu[l];
+            x[row][l] += v[row][l] * g_nu[l];
+            w[row][l] = v[row][l] * g[l];
         }
     }
-    // P⁺ = P − v vᵀ / S, each unordered pair computed once and mirrored: exactly symmetric.
+    // P⁺ = P − v wᵀ on the upper triangle.
     for row in 0..M {
         for col in row..M {
-            let mut value = p[row][col];
             for l in 0..L {
-                value[l] -= v[row][l] * v[col][l] * g[l];
+                p[row][col][l] -= v[row][l] * w[col][l];
             }
-            p[row][col] = value;
-            p[col][row] = value;
         }
     }
 }
@@ -441,14 +445,15 @@ fn markovian_fixed<const L: usize, const M: usize>(
                     x[2 * i + 1][l] *= lanes.a[i][l];
                 }
             }
-            // P = F P Fᵀ + T Q with block-diagonal F; for blocks i ≤ j:
+            // P = F P Fᵀ + T Q with block-diagonal F; for blocks i ≤ j (upper triangle only):
             // θθ' = θθ + T(bθ + θb) + T² bb, θb' = a_j(θb + T bb), bθ' = a_i(bθ + T bb),
-            // bb' = a_i a_j bb; written to the upper triangle and mirrored.
+            // bb' = a_i a_j bb. In a diagonal block bθ is θb (P is symmetric).
             for i in 0..n {
                 let (ti, bi) = (2 * i, 2 * i + 1);
                 for j in i..n {
                     let (tj, bj) = (2 * j, 2 * j + 1);
-                    let (tt, tb, bt, bb) = (p[ti][tj], p[ti][bj], p[bi][tj], p[bi][bj]);
+                    let (tt, tb, bb) = (p[ti][tj], p[ti][bj], p[bi][bj]);
+                    let bt = if i == j { tb } else { p[bi][tj] };
                     let (ai, aj) = (&lanes.a[i], &lanes.a[j]);
                     let mut ntt = [0.0; L];
                     let mut ntb = [0.0; L];
@@ -465,17 +470,12 @@ fn markovian_fixed<const L: usize, const M: usize>(
                             ntt[l] += lanes.qg[i][l];
                             nbb[l] += lanes.qb[i][l];
                         }
-                        // The diagonal block is symmetric: keep θb' (from the upper entry) for both.
-                        nbt = ntb;
+                    } else {
+                        p[bi][tj] = nbt;
                     }
                     p[ti][tj] = ntt;
-                    p[tj][ti] = ntt;
                     p[ti][bj] = ntb;
-                    p[bj][ti] = ntb;
-                    p[bi][tj] = nbt;
-                    p[tj][bi] = nbt;
                     p[bi][bj] = nbb;
-                    p[bj][bi] = nbb;
                 }
             }
             // Joint rows, always: ze = je − s(c_p − c_d), h = s(e_p − e_d) on the Δθ states.
