@@ -5,12 +5,12 @@
 //!
 //! | parameter | bounds | why |
 //! |---|---|---|
-//! | σ²g (deg²/s) | 1e-5 … 1e2 | MEMS angle random walk is 1e-4…3e-3 deg²/s; the filter's σ²g also absorbs scale and model errors during gait, which can be orders of magnitude larger |
-//! | σ²bg (deg²/s³) | 1e-8 … 1e1 | in-run bias drift of MEMS gyros (rate random walk 1e-6…1e-3) up to fast bias changes from temperature and velocity-dependent errors |
-//! | τg (s) | 0.1 … 1e4 | from a bias that decorrelates within a stride to one that is constant over the trial |
-//! | σ²a (deg²) | 1e-3 … 1e3 | accelerometer-angle noise of a static MEMS sensor (≈0.1°) up to the tens of degrees motion adds during gait |
-//! | ζ (m/s²), linear | 0.01 … 3 | ρ = \|‖a‖ − g\| is a few hundredths of m/s² at rest (noise) and several m/s² in swing; 3 m/s² already admits strongly dynamic samples |
-//! | σ²e (deg², per joint) | 1e-4 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play |
+//! | σ²g (deg²/s) | 1e-7 … 1e2 | MEMS angle random walk is 1e-4…3e-3 deg²/s; tuned values go well below it when the gyro is trusted between updates, and well above it when σ²g absorbs scale and model errors during gait |
+//! | σ²bg (deg²/s³) | 1e-10 … 1e1 | from a bias that is constant over a window (in-run drift of MEMS gyros is 1e-6…1e-3) up to fast bias changes from temperature and velocity-dependent errors |
+//! | τg (s) | 0.04 … 1e4 | from a bias state that decorrelates within two samples at 50 Hz (below ≈2T the discretisation F = I + A·T stops being meaningful, a = 1 − T/τg must stay positive) to one that is constant over the trial |
+//! | σ²a (deg²) | 1e-3 … 1e4 | accelerometer-angle noise of a static MEMS sensor (≈0.1°) up to the tens of degrees motion adds during swing; a huge σ²a with a permissive ζ turns the update into a slow average of the accelerometer angle, which tuning often prefers |
+//! | ζ (m/s²), linear | 0.01 … 10 | ρ = \|‖a‖ − g\| is a few hundredths of m/s² at rest (noise) and up to ≈1 g in swing and at heel strike; 10 m/s² admits every sample |
+//! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play |
 //! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
 //!
@@ -102,12 +102,12 @@ pub struct Bounds {
 impl Default for Bounds {
     fn default() -> Self {
         Self {
-            sigma2_g: (1e-5, 1e2),
-            sigma2_bg: (1e-8, 1e1),
-            tau_g: (0.1, 1e4),
-            sigma2_a: (1e-3, 1e3),
-            zeta: (0.01, 3.0),
-            sigma2_e: (1e-4, 1e2),
+            sigma2_g: (1e-7, 1e2),
+            sigma2_bg: (1e-10, 1e1),
+            tau_g: (0.04, 1e4),
+            sigma2_a: (1e-3, 1e4),
+            zeta: (0.01, 10.0),
+            sigma2_e: (1e-5, 1e2),
             p_theta: (1e-3, 1e3),
             kappa: (1e-4, 1.0),
         }
