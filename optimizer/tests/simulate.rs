@@ -5,6 +5,9 @@
 //! Every bound is derived from configured values (count resolution, noise densities, the
 //! calibration protocols' error magnitudes), not tuned to the output.
 
+// The checks walk several per-axis, per-sample arrays in step; indices read clearer than zips.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::Path;
 use std::sync::OnceLock;
 
