@@ -281,7 +281,6 @@ fn simplified_calibrations_drift_over_strides_with_the_rate_and_complex_ones_do_
         let others: Vec<Vec<f64>> = (0..3).filter(|&a| a != axis).map(|a| pe.gyr[a][k0..=k1].to_vec()).collect();
         let int_w = integral(&w).abs();
         let int_abs_w = integral(&w.iter().map(|x| x.abs()).collect::<Vec<_>>());
-        let int_w2 = integral(&w.iter().map(|x| x * x).collect::<Vec<_>>());
         let int_others: f64 = others.iter().map(|o| integral(o).abs()).sum();
         let temps = &sim.outputs[seg].temperature_c[k0..=k1];
         let dt_max = temps.iter().map(|t| (t - model.reference_temperature).abs()).fold(0.0, f64::max);
