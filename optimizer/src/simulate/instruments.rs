@@ -76,23 +76,16 @@ impl Linearity {
     }
 }
 
-/// The joint angles measured at `times_s` for joint `j` of [`super::gait::JOINTS`].
-pub fn potentiometer(
-    gait: &GaitTrajectory,
-    joint: usize,
-    times_s: &[f64],
-    spec: &PotentiometerSpec,
-    seed: u64,
-    noise: bool,
-) -> Vec<f64> {
+/// The angles potentiometer `joint` of [`super::gait::JOINTS`] measures, given the true
+/// joint angles at its sample times.
+pub fn potentiometer(true_deg: &[f64], joint: usize, spec: &PotentiometerSpec, seed: u64, noise: bool) -> Vec<f64> {
     let name = super::gait::JOINTS[joint].0;
     let linearity = Linearity::draw(spec, &mut SeededRng::derived(seed, &["sim", "potentiometer", name, "linearity"]));
     let mut rng = SeededRng::derived(seed, &["sim", "potentiometer", name, "noise"]);
     let step = spec.step_deg();
-    times_s
+    true_deg
         .iter()
-        .map(|&t| {
-            let truth = gait.at(t).joint_deg(joint);
+        .map(|&truth| {
             let n = if noise { spec.noise_deg * rng.normal() } else { 0.0 };
             let analog = truth + linearity.error_deg(truth) + n;
             (analog / step).round() * step

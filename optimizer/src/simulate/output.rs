@@ -48,8 +48,10 @@ pub fn tables(
     let pot_t =
         times((config.duration_s * config.potentiometer_rate_hz).round() as usize, config.potentiometer_rate_hz);
     let mut joints = vec![time(pot_t.clone())];
+    let states: Vec<_> = pot_t.iter().map(|&t| gait.at(t)).collect();
     for (j, (name, _, _)) in JOINTS.iter().enumerate() {
-        let values = instruments::potentiometer(gait, j, &pot_t, &config.potentiometer, seed, noise);
+        let true_deg: Vec<f64> = states.iter().map(|s| s.joint_deg(j)).collect();
+        let values = instruments::potentiometer(&true_deg, j, &config.potentiometer, seed, noise);
         joints.push((format!("{name}_deg"), NumberFormat::Decimals(3), values));
     }
     let opt_t = times((config.duration_s * config.optical_rate_hz).round() as usize, config.optical_rate_hz);
