@@ -1,8 +1,69 @@
+//! `kftune serve`: the HTTP service (SPEC §9, §13), SQLite in the working directory by
+//! default, the bundled trial loaded on first start.
+
+use std::net::SocketAddr;
 use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use api::ServerConfig;
+use api::jobs::JobTiming;
 
 #[derive(clap::Args)]
-pub struct ServeArgs {}
+pub struct ServeArgs {
+    /// Database URL: `sqlite://PATH` (created if missing) or `sqlite::memory:`.
+    #[arg(long, default_value = "sqlite://kftune.sqlite")]
+    pub database: String,
+    /// Address to listen on. Any non-loopback address needs an API token.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub bind: SocketAddr,
+    /// Threads of the GA pool (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// API token, then required as `Authorization: Bearer TOKEN` on every request but /healthz.
+    #[arg(long, env = "KFTUNE_API_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Largest request body, MiB.
+    #[arg(long, default_value_t = 64)]
+    pub max_body_mb: usize,
+    /// Do not load the bundled trial into a new database.
+    #[arg(long)]
+    pub no_bundled: bool,
+    /// Seconds a worker's claim on a study lasts without a heartbeat; a study whose worker
+    /// died is resumed by another (or the restarted) worker after this.
+    #[arg(long, default_value_t = 30.0)]
+    pub lease_seconds: f64,
+}
 
-pub fn run(_args: ServeArgs) -> anyhow::Result<ExitCode> {
-    anyhow::bail!("kftune serve is not built yet")
+pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,tower_http=info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    if !(args.lease_seconds.is_finite() && args.lease_seconds >= 0.3) {
+        anyhow::bail!("--lease-seconds must be at least 0.3, found {}", args.lease_seconds);
+    }
+    let mut config = ServerConfig::new(args.database);
+    config.bind = args.bind;
+    if let Some(w) = args.workers {
+        config.workers = w.max(1);
+    }
+    config.token = args.token;
+    config.max_body_bytes = args.max_body_mb.saturating_mul(1024 * 1024);
+    config.load_bundled = !args.no_bundled;
+    config.timing = JobTiming::with_lease(Duration::from_secs_f64(args.lease_seconds));
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
+    runtime.block_on(async {
+        let handle = api::start(config).await?;
+        // Scripts and tests read the bound address (port 0 picks a free one) from here.
+        println!("kftune serve listening on http://{}", handle.addr);
+        use std::io::Write;
+        std::io::stdout().flush().ok();
+        handle.run_until_signal().await.context("serving")?;
+        anyhow::Ok(())
+    })?;
+    Ok(ExitCode::SUCCESS)
 }

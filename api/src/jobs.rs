@@ -1,0 +1,539 @@
+//! Studies as durable jobs.
+//!
+//! A [`JobRunner`] (one per process) claims a queued study — or one whose lease expired
+//! because its worker died — from the `jobs` table, renews the lease by heartbeat, and runs
+//! the study's unfinished GA runs on a dedicated rayon pool (never on the async runtime).
+//!
+//! Durability: after every generation of every GA run, the observer writes the whole
+//! `GaState` and the study's progress in one transaction and *waits for the commit* before
+//! the GA computes the next generation, so a crash loses at most the generation in flight.
+//! A finished run's result is written the same way and is never recomputed. When a worker
+//! claims a study again (restart, or another worker after the lease expired), runs that are
+//! done are read back, runs with a saved state resume from it (the GA resumes exactly), and
+//! runs never started start fresh from their seed-derived stream — so the study finishes
+//! with exactly the numbers of an uninterrupted run. When every run is done the study is
+//! assembled (validation, Table 1, statistics) and stored with its result.
+//!
+//! Stopping: a user's cancel, a lost lease and a shutdown all set the GA's `Cancellation`,
+//! which stops each run at the end of the generation in flight (whose state is saved).
+//! Then a cancelled study is marked `cancelled`; on shutdown the lease is released so the
+//! next start picks the study up at once; a worker that lost its lease writes nothing more
+//! (every job-side write is fenced by the lease).
+
+use std::collections::HashMap;
+use std::panic::AssertUnwindSafe;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use optimizer::ga::{Cancellation, Control, GaState};
+use optimizer::study::{GaRunResult, GaRunSpec, Study, StudyConfig, StudyResult};
+use optimizer::trial::Trial;
+use rayon::prelude::*;
+use tokio::sync::{Notify, watch};
+
+use crate::events::{EventHub, StudyEvent};
+use crate::now_ms;
+use crate::store::{
+    ClaimedJob, Fenced, Heartbeat, JobEnd, ParameterRow, Progress, RunStatus, Store, StoreError, StudyState,
+};
+
+/// Timing of leases and polling.
+#[derive(Clone, Copy, Debug)]
+pub struct JobTiming {
+    /// How long a claim lasts without a heartbeat (30 s by default). A study whose worker
+    /// died is picked up by another worker (or the restarted one) after this.
+    pub lease: Duration,
+    /// How often a worker renews its lease (a third of the lease by default).
+    pub heartbeat: Duration,
+    /// How often an idle worker looks for work (it is also woken when a study is created).
+    pub poll: Duration,
+}
+
+impl JobTiming {
+    pub fn with_lease(lease: Duration) -> Self {
+        Self { lease, heartbeat: lease / 3, poll: Duration::from_millis(500).min(lease / 2) }
+    }
+}
+
+impl Default for JobTiming {
+    fn default() -> Self {
+        Self::with_lease(Duration::from_secs(30))
+    }
+}
+
+/// Why the GA runs of a job were told to stop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[repr(u8)]
+enum StopCause {
+    None = 0,
+    UserCancel = 1,
+    Shutdown = 2,
+    LeaseLost = 3,
+    Failure = 4,
+}
+
+/// The stop switch of one job: the GA's cancellation token plus the first cause.
+#[derive(Clone)]
+struct RunControl {
+    cancel: Cancellation,
+    cause: Arc<AtomicU8>,
+}
+
+impl RunControl {
+    fn new() -> Self {
+        Self { cancel: Cancellation::new(), cause: Arc::new(AtomicU8::new(StopCause::None as u8)) }
+    }
+
+    /// Stop the runs; the first cause given is the one that counts.
+    fn stop(&self, cause: StopCause) {
+        let _ = self.cause.compare_exchange(StopCause::None as u8, cause as u8, Ordering::SeqCst, Ordering::SeqCst);
+        self.cancel.cancel();
+    }
+
+    fn cause(&self) -> StopCause {
+        match self.cause.load(Ordering::SeqCst) {
+            1 => StopCause::UserCancel,
+            2 => StopCause::Shutdown,
+            3 => StopCause::LeaseLost,
+            4 => StopCause::Failure,
+            _ => StopCause::None,
+        }
+    }
+}
+
+/// How computing a job ended.
+enum Computed {
+    Result(Box<StudyResult>, Vec<ParameterRow>),
+    Stopped,
+    Failed(String),
+}
+
+/// How one GA run ended.
+enum RunOutcome {
+    Done(Box<GaRunResult>),
+    Stopped,
+    Failed(String),
+}
+
+/// The worker of one process.
+pub struct JobRunner {
+    store: Arc<dyn Store>,
+    events: EventHub,
+    pool: Arc<rayon::ThreadPool>,
+    worker_id: String,
+    timing: JobTiming,
+    wake: Notify,
+    /// Stop switches of the jobs this process runs, for an immediate in-process cancel.
+    running: Mutex<HashMap<i64, RunControl>>,
+}
+
+impl JobRunner {
+    /// A runner whose GA runs use a pool of `threads` threads.
+    pub fn new(store: Arc<dyn Store>, events: EventHub, threads: usize, timing: JobTiming) -> std::io::Result<Self> {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .thread_name(|i| format!("kftune-ga-{i}"))
+            .build()
+            .map_err(std::io::Error::other)?;
+        Ok(Self {
+            store,
+            events,
+            pool: Arc::new(pool),
+            worker_id: format!("worker-{}-{}", std::process::id(), now_ms()),
+            timing,
+            wake: Notify::new(),
+            running: Mutex::new(HashMap::new()),
+        })
+    }
+
+    pub fn worker_id(&self) -> &str {
+        &self.worker_id
+    }
+
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
+    }
+
+    /// A study was queued: look for work now rather than at the next poll.
+    pub fn wake(&self) {
+        self.wake.notify_one();
+    }
+
+    /// Stop a study this process is running at the end of its generation in flight.
+    /// Returns whether this process runs it (otherwise its worker learns at its heartbeat).
+    pub fn cancel_local(&self, study_id: i64) -> bool {
+        let running = self.running.lock().expect("the running-jobs lock is never poisoned");
+        match running.get(&study_id) {
+            Some(control) => {
+                control.stop(StopCause::UserCancel);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// Claim and run jobs until `shutdown` turns true.
+    pub async fn run(self: Arc<Self>, mut shutdown: watch::Receiver<bool>) {
+        tracing::info!(worker = %self.worker_id, threads = self.threads(), "job runner started");
+        loop {
+            if *shutdown.borrow() {
+                break;
+            }
+            match self.store.claim_job(&self.worker_id, now_ms(), self.timing.lease.as_millis() as i64).await {
+                Ok(Some(job)) => self.run_job(job, shutdown.clone()).await,
+                Ok(None) => {
+                    tokio::select! {
+                        _ = self.wake.notified() => {}
+                        _ = tokio::time::sleep(self.timing.poll) => {}
+                        _ = shutdown.changed() => {}
+                    }
+                }
+                Err(e) => {
+                    tracing::error!(error = %e, "claiming a job failed");
+                    tokio::time::sleep(self.timing.poll).await;
+                }
+            }
+        }
+        tracing::info!(worker = %self.worker_id, "job runner stopped");
+    }
+
+    async fn publish(&self, study_id: i64, error: Option<String>) {
+        match self.store.get_study(study_id).await {
+            Ok(Some(s)) => self.events.publish(StudyEvent { study_id, state: s.state, progress: s.progress, error }),
+            Ok(None) => {}
+            Err(e) => tracing::warn!(study_id, error = %e, "reading a study for its event failed"),
+        }
+    }
+
+    async fn run_job(self: &Arc<Self>, job: ClaimedJob, mut shutdown: watch::Receiver<bool>) {
+        let study_id = job.study_id;
+        tracing::info!(study_id, claims = job.claims, "study claimed");
+        let control = RunControl::new();
+        // A shutdown that began before the heartbeat task below could see it change.
+        if *shutdown.borrow() {
+            control.stop(StopCause::Shutdown);
+        }
+        self.running.lock().expect("the running-jobs lock is never poisoned").insert(study_id, control.clone());
+        self.publish(study_id, None).await;
+
+        // The heartbeat renews the lease and relays cancel requests made through any process.
+        let heartbeat = {
+            let runner = Arc::clone(self);
+            let control = control.clone();
+            tokio::spawn(async move {
+                let lease_ms = runner.timing.lease.as_millis() as i64;
+                let mut tick = tokio::time::interval(runner.timing.heartbeat);
+                tick.tick().await;
+                loop {
+                    tokio::select! {
+                        _ = tick.tick() => {}
+                        _ = shutdown.changed() => {
+                            if *shutdown.borrow() {
+                                control.stop(StopCause::Shutdown);
+                            }
+                            continue;
+                        }
+                    }
+                    match runner.store.heartbeat(&runner.worker_id, study_id, now_ms(), lease_ms).await {
+                        Ok(Heartbeat::Renewed { cancel_requested: true }) => control.stop(StopCause::UserCancel),
+                        Ok(Heartbeat::Renewed { cancel_requested: false }) => {}
+                        Ok(Heartbeat::LeaseLost) => {
+                            tracing::warn!(study_id, "lease lost; stopping");
+                            control.stop(StopCause::LeaseLost);
+                            break;
+                        }
+                        Err(e) => tracing::warn!(study_id, error = %e, "heartbeat failed"),
+                    }
+                }
+            })
+        };
+
+        let computed = self.compute(&job, &control).await;
+        heartbeat.abort();
+        self.running.lock().expect("the running-jobs lock is never poisoned").remove(&study_id);
+
+        let now = now_ms();
+        let worker = self.worker_id.as_str();
+        let recorded = match computed {
+            Computed::Result(result, parameter_sets) => match serde_json::to_string(&*result) {
+                Ok(result_json) => {
+                    self.store.end_job(worker, study_id, JobEnd::Completed { result_json, parameter_sets }, now).await
+                }
+                Err(e) => {
+                    self.store
+                        .end_job(
+                            worker,
+                            study_id,
+                            JobEnd::Failed { error: format!("serialising the result: {e}") },
+                            now,
+                        )
+                        .await
+                }
+            },
+            Computed::Failed(error) => {
+                tracing::error!(study_id, %error, "study failed");
+                self.store.end_job(worker, study_id, JobEnd::Failed { error: error.clone() }, now).await
+            }
+            Computed::Stopped => match control.cause() {
+                StopCause::UserCancel => self.store.end_job(worker, study_id, JobEnd::Cancelled, now).await,
+                StopCause::Shutdown => {
+                    self.store.release_job(worker, study_id, now).await.map(|()| Fenced::Written(()))
+                }
+                // Another worker owns the study now; Failure was recorded as Failed above.
+                StopCause::LeaseLost | StopCause::Failure | StopCause::None => Ok(Fenced::LeaseLost),
+            },
+        };
+        match recorded {
+            Ok(Fenced::Written(())) => {}
+            Ok(Fenced::LeaseLost) => tracing::warn!(study_id, "the study's lease was lost; its new owner finishes it"),
+            Err(e) => tracing::error!(study_id, error = %e, "recording the study's end failed"),
+        }
+        let error = self.store.get_study(study_id).await.ok().flatten().and_then(|s| s.error);
+        self.publish(study_id, error).await;
+        tracing::info!(study_id, "study left the worker");
+    }
+
+    /// Build the study, run its unfinished GA runs, and assemble the result.
+    async fn compute(&self, job: &ClaimedJob, control: &RunControl) -> Computed {
+        let study_id = job.study_id;
+        let config: StudyConfig = match serde_json::from_str(&job.config_json) {
+            Ok(c) => c,
+            Err(e) => return Computed::Failed(format!("the stored configuration does not parse: {e}")),
+        };
+        let mut trials = Vec::new();
+        for &id in &job.trial_ids {
+            match self.store.trial_data(id).await {
+                Ok(Some(json)) => match serde_json::from_str::<Trial>(&json) {
+                    Ok(t) => trials.push(t),
+                    Err(e) => return Computed::Failed(format!("stored trial {id} does not parse: {e}")),
+                },
+                Ok(None) => return Computed::Failed(format!("trial {id} is gone")),
+                Err(e) => return Computed::Failed(format!("reading trial {id}: {e}")),
+            }
+        }
+        let pool = Arc::clone(&self.pool);
+        let study = match tokio::task::spawn_blocking(move || pool.install(|| Study::new(trials, config))).await {
+            Ok(Ok(s)) => Arc::new(s),
+            Ok(Err(e)) => return Computed::Failed(e.to_string()),
+            Err(e) => return Computed::Failed(format!("preparing the study panicked: {e}")),
+        };
+        let stored = match self.store.ga_runs(study_id, true).await {
+            Ok(r) => r,
+            Err(e) => return Computed::Failed(format!("reading the GA runs: {e}")),
+        };
+        let plan = study.ga_runs();
+        let matches = stored.len() == plan.len()
+            && stored.iter().zip(plan).all(|(r, spec)| {
+                r.run_index == spec.index as i64
+                    && r.trial_index == spec.trial as i64
+                    && r.filter == spec.filter.name()
+                    && r.calibration == spec.calibration
+                    && r.start_point == spec.start as i64
+            });
+        if !matches {
+            return Computed::Failed("the stored GA runs do not match the study's plan".into());
+        }
+        let mut done: Vec<GaRunResult> = Vec::new();
+        let mut todo: Vec<(GaRunSpec, Option<GaState>)> = Vec::new();
+        for (record, spec) in stored.into_iter().zip(plan) {
+            match (record.status, record.result, record.ga_state) {
+                (RunStatus::Done, Some(result), _) => match serde_json::from_str(&result) {
+                    Ok(r) => done.push(r),
+                    Err(e) => return Computed::Failed(format!("stored result of GA run {}: {e}", spec.index)),
+                },
+                (RunStatus::Done, None, _) => {
+                    return Computed::Failed(format!("GA run {} is done but has no result", spec.index));
+                }
+                (_, _, Some(state)) => match serde_json::from_str(&state) {
+                    Ok(s) => todo.push((spec.clone(), Some(s))),
+                    Err(e) => return Computed::Failed(format!("stored GA state of run {}: {e}", spec.index)),
+                },
+                (_, _, None) => todo.push((spec.clone(), None)),
+            }
+        }
+        if !todo.is_empty() {
+            tracing::info!(study_id, done = done.len(), to_run = todo.len(), "running GA runs");
+        }
+        let outcomes = {
+            let pool = Arc::clone(&self.pool);
+            let study = Arc::clone(&study);
+            let store = Arc::clone(&self.store);
+            let events = self.events.clone();
+            let worker = self.worker_id.clone();
+            let control = control.clone();
+            let handle = tokio::runtime::Handle::current();
+            tokio::task::spawn_blocking(move || {
+                let context = RunContext { study_id, study: &study, store: &store, events, worker, control, handle };
+                pool.install(|| todo.into_par_iter().map(|(spec, resume)| context.run_one(&spec, resume)).collect())
+            })
+            .await
+        };
+        let outcomes: Vec<RunOutcome> = match outcomes {
+            Ok(o) => o,
+            Err(e) => return Computed::Failed(format!("the GA runs panicked: {e}")),
+        };
+        let mut stopped = false;
+        for outcome in outcomes {
+            match outcome {
+                RunOutcome::Done(r) => done.push(*r),
+                RunOutcome::Stopped => stopped = true,
+                RunOutcome::Failed(msg) => return Computed::Failed(msg),
+            }
+        }
+        if stopped || control.cancel.is_cancelled() {
+            return Computed::Stopped;
+        }
+        let pool = Arc::clone(&self.pool);
+        let assembled = tokio::task::spawn_blocking(move || {
+            pool.install(|| {
+                let result = study.assemble(done);
+                (study, result)
+            })
+        })
+        .await;
+        let (study, result) = match assembled {
+            Ok(r) => r,
+            Err(e) => return Computed::Failed(format!("assembling the result panicked: {e}")),
+        };
+        let parameter_sets = parameter_rows(&study, &result, &job.trial_ids);
+        Computed::Result(Box::new(result), parameter_sets)
+    }
+}
+
+/// The rows of `parameter_sets` for a completed study: `result.parameters` is in GA-run
+/// order (assembly sorts by run index), so it lines up with `study.ga_runs()`.
+fn parameter_rows(study: &Study, result: &StudyResult, trial_ids: &[i64]) -> Vec<ParameterRow> {
+    study
+        .ga_runs()
+        .iter()
+        .zip(&result.parameters)
+        .map(|(spec, p)| ParameterRow {
+            study_id: 0,
+            run_index: spec.index as i64,
+            trial_id: trial_ids[spec.trial],
+            trial_name: p.trial.clone(),
+            filter: p.filter.name().to_string(),
+            calibration: p.calibration.clone(),
+            start_point: p.start as i64,
+            training_rmse_deg: p.training_rmse_deg,
+            segments: study.trials[spec.trial].segments.iter().map(|s| s.name.clone()).collect(),
+            parameter_set: serde_json::to_value(p).unwrap_or_default(),
+        })
+        .collect()
+}
+
+/// What a GA run on the rayon pool needs to persist itself.
+struct RunContext<'a> {
+    study_id: i64,
+    study: &'a Study,
+    store: &'a Arc<dyn Store>,
+    events: EventHub,
+    worker: String,
+    control: RunControl,
+    handle: tokio::runtime::Handle,
+}
+
+impl RunContext<'_> {
+    /// Run (or resume) one GA run, saving its state after every generation.
+    fn run_one(&self, spec: &GaRunSpec, resume: Option<GaState>) -> RunOutcome {
+        if self.control.cancel.is_cancelled() {
+            return RunOutcome::Stopped;
+        }
+        let index = spec.index as i64;
+        let resumed_from = resume.as_ref().map(|s| s.generation as i64);
+        match self.block_on(self.store.start_run(&self.worker, self.study_id, index, resumed_from, now_ms())) {
+            Ok(Fenced::Written(())) => {}
+            Ok(Fenced::LeaseLost) => {
+                self.control.stop(StopCause::LeaseLost);
+                return RunOutcome::Stopped;
+            }
+            Err(e) => return self.fail(format!("recording the start of GA run {index}: {e}")),
+        }
+        let mut last_saved = resumed_from;
+        let mut failure: Option<String> = None;
+        let mut observer = |state: &GaState| {
+            let generation = state.generation as i64;
+            // The resumed state is already stored.
+            if last_saved.is_some_and(|saved| saved >= generation) {
+                return Control::Continue;
+            }
+            let json = match serde_json::to_string(state) {
+                Ok(j) => j,
+                Err(e) => {
+                    failure = Some(format!("serialising the GA state of run {index}: {e}"));
+                    return Control::Stop;
+                }
+            };
+            match self.block_on(self.store.save_generation(
+                &self.worker,
+                self.study_id,
+                index,
+                generation,
+                &json,
+                now_ms(),
+            )) {
+                Ok(Fenced::Written(progress)) => {
+                    last_saved = Some(generation);
+                    self.progress_event(progress);
+                    Control::Continue
+                }
+                Ok(Fenced::LeaseLost) => {
+                    self.control.stop(StopCause::LeaseLost);
+                    Control::Stop
+                }
+                Err(e) => {
+                    failure = Some(format!("saving the GA state of run {index}: {e}"));
+                    Control::Stop
+                }
+            }
+        };
+        let ran = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            self.study.run_ga(spec, resume, &mut observer, &self.control.cancel)
+        }));
+        if let Some(msg) = failure {
+            return self.fail(msg);
+        }
+        let result = match ran {
+            Ok(Ok(result)) => result,
+            Ok(Err(_saved_state)) => return RunOutcome::Stopped,
+            Err(panic) => {
+                let msg = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown panic".into());
+                return self.fail(format!("GA run {index} panicked: {msg}"));
+            }
+        };
+        let json = match serde_json::to_string(&result) {
+            Ok(j) => j,
+            Err(e) => return self.fail(format!("serialising the result of GA run {index}: {e}")),
+        };
+        match self.block_on(self.store.finish_run(&self.worker, self.study_id, index, &json, now_ms())) {
+            Ok(Fenced::Written(progress)) => {
+                self.progress_event(progress);
+                RunOutcome::Done(Box::new(result))
+            }
+            Ok(Fenced::LeaseLost) => {
+                self.control.stop(StopCause::LeaseLost);
+                RunOutcome::Stopped
+            }
+            Err(e) => self.fail(format!("saving the result of GA run {index}: {e}")),
+        }
+    }
+
+    fn fail(&self, msg: String) -> RunOutcome {
+        self.control.stop(StopCause::Failure);
+        RunOutcome::Failed(msg)
+    }
+
+    fn progress_event(&self, progress: Progress) {
+        self.events.publish(StudyEvent { study_id: self.study_id, state: StudyState::Running, progress, error: None });
+    }
+
+    /// Wait on the async store from a rayon thread (which is not a runtime thread).
+    fn block_on<T>(&self, f: impl std::future::Future<Output = Result<T, StoreError>>) -> Result<T, StoreError> {
+        self.handle.block_on(f)
+    }
+}

@@ -1,0 +1,116 @@
+//! `GET /api/parameters`: tuned parameters across completed studies, filtered by filter,
+//! calibration, trial, study and segment — what a controller designer copies out.
+
+use axum::Json;
+use axum::extract::{Query, State};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::error::{ApiError, ErrorBody};
+use crate::server::AppState;
+use crate::store::ParameterQuery;
+
+/// Filters (all optional).
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+pub struct ParametersQuery {
+    /// `local`, `matricial`, `markovian`, `complementary`.
+    pub filter: Option<String>,
+    /// Calibration name.
+    pub calibration: Option<String>,
+    /// Trial id.
+    pub trial: Option<i64>,
+    /// Study id.
+    pub study: Option<i64>,
+    /// One segment: `values` then holds that segment's parameters (plus the filter-wide
+    /// ones: the Markovian ζ and σ²e, a tuned p_θ).
+    pub segment: Option<String>,
+}
+
+/// One tuned parameter set.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct TunedParameters {
+    pub study_id: i64,
+    pub trial_id: i64,
+    pub trial: String,
+    pub filter: String,
+    pub calibration: String,
+    /// Optimisation start point, 0-based.
+    pub start: i64,
+    pub training_rmse_deg: f64,
+    /// Present when the query named a segment.
+    pub segment: Option<String>,
+    /// The filter's parameters (`FilterParams`), or one segment's.
+    #[schema(value_type = Object)]
+    pub values: Value,
+    /// Parameters tuned onto a bound.
+    pub at_bounds: Vec<String>,
+}
+
+/// The part of `values` about one segment (index `i`): its entry of `segments`, with the
+/// filter-wide fields kept beside it.
+fn segment_values(values: &Value, i: usize) -> Value {
+    let mut out = serde_json::Map::new();
+    if let Value::Object(map) = values {
+        for (k, v) in map {
+            if k == "segments" {
+                if let Some(Value::Object(seg)) = v.get(i) {
+                    out.extend(seg.clone());
+                }
+            } else {
+                out.insert(k.clone(), v.clone());
+            }
+        }
+    }
+    Value::Object(out)
+}
+
+/// Tuned parameters across completed studies.
+#[utoipa::path(get, path = "/api/parameters", tag = "parameters",
+    params(ParametersQuery),
+    responses((status = 200, body = Vec<TunedParameters>), (status = 400, body = ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    query: Result<Query<ParametersQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Json<Vec<TunedParameters>>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    if let Some(f) = &q.filter {
+        f.parse::<optimizer::filters::FilterKind>().map_err(ApiError::BadRequest)?;
+    }
+    let rows = state
+        .store
+        .parameters(&ParameterQuery {
+            filter: q.filter.clone(),
+            calibration: q.calibration.clone(),
+            trial_id: q.trial,
+            study_id: q.study,
+        })
+        .await?;
+    let mut out = Vec::new();
+    for row in rows {
+        let values = row.parameter_set.get("values").cloned().unwrap_or(Value::Null);
+        let at_bounds: Vec<String> =
+            row.parameter_set.get("at_bounds").and_then(|v| serde_json::from_value(v.clone()).ok()).unwrap_or_default();
+        let (segment, values) = match &q.segment {
+            None => (None, values),
+            Some(s) => match row.segments.iter().position(|n| n == s) {
+                Some(i) => (Some(s.clone()), segment_values(&values, i)),
+                // This study's trial has no such segment: not a match.
+                None => continue,
+            },
+        };
+        out.push(TunedParameters {
+            study_id: row.study_id,
+            trial_id: row.trial_id,
+            trial: row.trial_name,
+            filter: row.filter,
+            calibration: row.calibration,
+            start: row.start_point,
+            training_rmse_deg: row.training_rmse_deg,
+            segment,
+            values,
+            at_bounds,
+        });
+    }
+    Ok(Json(out))
+}

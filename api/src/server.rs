@@ -1,0 +1,180 @@
+//! Start-up and shutdown: open the database (migrations applied), load the bundled trial
+//! once, enforce the access rule, bind, and run the HTTP server and the job runner until
+//! asked to stop.
+//!
+//! Access: bound to a loopback address the service needs no credentials; bound to any other
+//! address it refuses to start without an API token, and then every request but `/healthz`
+//! must carry it as `Authorization: Bearer <token>`. A token given on loopback is required
+//! too.
+//!
+//! Shutdown (Ctrl-C, SIGTERM, or [`ServerHandle::shutdown`]): the server stops accepting
+//! connections and ends event streams; the running study's GA runs stop at the end of their
+//! generation in flight (its state saved), and its lease is *released*, so the next start
+//! picks it up at once. A process that dies instead leaves its lease to expire (the
+//! `lease` of [`JobTiming`], 30 s by default) before another worker may claim the study.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use tokio::sync::watch;
+
+use crate::events::EventHub;
+use crate::jobs::{JobRunner, JobTiming};
+use crate::store::{SqliteStore, Store};
+
+/// How the service is set up.
+#[derive(Clone, Debug)]
+pub struct ServerConfig {
+    /// `sqlite://PATH` (created if missing) or `sqlite::memory:`.
+    pub database_url: String,
+    pub bind: SocketAddr,
+    /// Threads of the GA pool.
+    pub workers: usize,
+    /// The API token; required to bind to a non-loopback address.
+    pub token: Option<String>,
+    pub max_body_bytes: usize,
+    /// Insert the bundled trial on the first start of a database.
+    pub load_bundled: bool,
+    pub timing: JobTiming,
+}
+
+impl ServerConfig {
+    /// The defaults of `kftune serve`.
+    pub fn new(database_url: impl Into<String>) -> Self {
+        Self {
+            database_url: database_url.into(),
+            bind: SocketAddr::from(([127, 0, 0, 1], 8080)),
+            workers: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+            token: None,
+            max_body_bytes: 64 * 1024 * 1024,
+            load_bundled: true,
+            timing: JobTiming::default(),
+        }
+    }
+}
+
+/// What the handlers read from the configuration.
+#[derive(Clone, Debug)]
+pub struct RuntimeConfig {
+    pub token: Option<String>,
+    pub max_body_bytes: usize,
+}
+
+/// Shared by every handler.
+#[derive(Clone)]
+pub struct AppState {
+    pub store: Arc<dyn Store>,
+    pub jobs: Arc<JobRunner>,
+    pub events: EventHub,
+    pub config: Arc<RuntimeConfig>,
+    /// Turns true when the service shuts down (ends event streams).
+    pub shutdown: watch::Receiver<bool>,
+}
+
+/// Why the service did not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error(
+        "refusing to listen on {0} without an API token: give --token or set KFTUNE_API_TOKEN (only loopback addresses are open without one)"
+    )]
+    TokenRequired(SocketAddr),
+    #[error("the API token must not be empty")]
+    EmptyToken,
+    #[error("storage: {0}")]
+    Store(#[from] crate::store::StoreError),
+    #[error("cannot listen on {0}: {1}")]
+    Bind(SocketAddr, std::io::Error),
+    #[error("cannot start the GA pool: {0}")]
+    Pool(std::io::Error),
+}
+
+/// A running service.
+pub struct ServerHandle {
+    /// The address actually bound (useful with port 0).
+    pub addr: SocketAddr,
+    pub state: AppState,
+    shutdown: watch::Sender<bool>,
+    server: tokio::task::JoinHandle<std::io::Result<()>>,
+    worker: tokio::task::JoinHandle<()>,
+}
+
+impl ServerHandle {
+    /// Stop gracefully and wait until the server and the job runner have stopped.
+    pub async fn shutdown(self) -> std::io::Result<()> {
+        let _ = self.shutdown.send(true);
+        let _ = self.worker.await;
+        self.server.await.unwrap_or_else(|e| Err(std::io::Error::other(e)))
+    }
+
+    /// Run until Ctrl-C or SIGTERM, then stop gracefully.
+    pub async fn run_until_signal(self) -> std::io::Result<()> {
+        shutdown_signal().await;
+        tracing::info!("shutting down");
+        self.shutdown().await
+    }
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = terminate => {}
+    }
+}
+
+/// Start the service: storage, bundled trial, job runner and HTTP server.
+pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
+    if config.token.as_deref().is_some_and(|t| t.trim().is_empty()) {
+        return Err(StartError::EmptyToken);
+    }
+    if !config.bind.ip().is_loopback() && config.token.is_none() {
+        return Err(StartError::TokenRequired(config.bind));
+    }
+    let store = SqliteStore::connect(&config.database_url).await?;
+    store.migrate().await?;
+    let store: Arc<dyn Store> = Arc::new(store);
+    if config.load_bundled {
+        if let Some(t) = crate::bundled::load_once(store.as_ref()).await? {
+            tracing::info!(trial_id = t.id, name = %t.name, "bundled trial loaded");
+        }
+    }
+    let events = EventHub::default();
+    let jobs = Arc::new(
+        JobRunner::new(Arc::clone(&store), events.clone(), config.workers, config.timing).map_err(StartError::Pool)?,
+    );
+    let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let state = AppState {
+        store,
+        jobs: Arc::clone(&jobs),
+        events,
+        config: Arc::new(RuntimeConfig { token: config.token.clone(), max_body_bytes: config.max_body_bytes }),
+        shutdown: shutdown_rx.clone(),
+    };
+    let listener = tokio::net::TcpListener::bind(config.bind).await.map_err(|e| StartError::Bind(config.bind, e))?;
+    let addr = listener.local_addr().map_err(|e| StartError::Bind(config.bind, e))?;
+    let app = crate::routes::router(state.clone());
+    let mut server_shutdown = shutdown_rx.clone();
+    let server = tokio::spawn(async move {
+        axum::serve(listener, app)
+            .with_graceful_shutdown(async move {
+                let _ = server_shutdown.wait_for(|stop| *stop).await;
+            })
+            .await
+    });
+    let worker = tokio::spawn(jobs.run(shutdown_rx));
+    tracing::info!(%addr, "listening");
+    Ok(ServerHandle { addr, state, shutdown: shutdown_tx, server, worker })
+}

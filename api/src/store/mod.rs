@@ -1,0 +1,361 @@
+//! Storage behind one interface, so a second backend (PostgreSQL, many workers on one
+//! database) can be added without touching the handlers or the job runner.
+//!
+//! The [`Store`] trait speaks in the service's own records; JSON columns hold the
+//! optimizer's serde types (`Trial`, `StudyConfig`, `GaState`, `GaRunResult`,
+//! `StudyResult`), which round-trip exactly (serde_json's `float_roundtrip`). Every write
+//! that must be atomic is one method, so each backend can make it one transaction.
+//!
+//! Job-side writes are *fenced* by the lease: they take the worker's id and change nothing
+//! (returning [`Fenced::LeaseLost`]) when another worker has taken the job over, so a
+//! worker that stalled past its lease cannot overwrite its successor's progress.
+
+pub mod sqlite;
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+pub use sqlite::SqliteStore;
+
+/// A storage failure (the database, or a stored document that no longer parses).
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("database: {0}")]
+    Database(#[from] sqlx::Error),
+    #[error("migrations: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("stored document does not parse: {0}")]
+    Corrupt(String),
+}
+
+pub type StoreResult<T> = Result<T, StoreError>;
+
+/// Study states (SPEC §9): the only values of `studies.state`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum StudyState {
+    Queued,
+    Running,
+    Completed,
+    Failed,
+    Cancelled,
+}
+
+impl StudyState {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StudyState::Queued => "queued",
+            StudyState::Running => "running",
+            StudyState::Completed => "completed",
+            StudyState::Failed => "failed",
+            StudyState::Cancelled => "cancelled",
+        }
+    }
+
+    pub fn parse(s: &str) -> StoreResult<Self> {
+        Ok(match s {
+            "queued" => StudyState::Queued,
+            "running" => StudyState::Running,
+            "completed" => StudyState::Completed,
+            "failed" => StudyState::Failed,
+            "cancelled" => StudyState::Cancelled,
+            other => return Err(StoreError::Corrupt(format!("unknown study state {other:?}"))),
+        })
+    }
+
+    /// Whether the study will not change any more.
+    pub fn is_terminal(self) -> bool {
+        matches!(self, StudyState::Completed | StudyState::Failed | StudyState::Cancelled)
+    }
+}
+
+/// GA-run states: `pending` (not started or interrupted before its first save), `running`
+/// (has a saved state to resume from), `done` (has its result; never recomputed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum RunStatus {
+    Pending,
+    Running,
+    Done,
+}
+
+impl RunStatus {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunStatus::Pending => "pending",
+            RunStatus::Running => "running",
+            RunStatus::Done => "done",
+        }
+    }
+
+    pub fn parse(s: &str) -> StoreResult<Self> {
+        Ok(match s {
+            "pending" => RunStatus::Pending,
+            "running" => RunStatus::Running,
+            "done" => RunStatus::Done,
+            other => return Err(StoreError::Corrupt(format!("unknown GA-run status {other:?}"))),
+        })
+    }
+}
+
+/// A trial as listed (without its data).
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct TrialRecord {
+    pub id: i64,
+    pub name: String,
+    /// `upload` or `bundled`.
+    pub source: String,
+    /// Unix milliseconds.
+    pub created_at: i64,
+    /// Samples, rate, duration, segments, joints, calibrations, metadata.
+    #[schema(value_type = Object)]
+    pub summary: Value,
+}
+
+/// A trial to insert: its summary and the serialised, validated `Trial`.
+pub struct NewTrial {
+    pub name: String,
+    pub source: String,
+    pub summary: Value,
+    pub trial_json: String,
+}
+
+/// How a study is getting on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct Progress {
+    pub ga_runs_done: i64,
+    pub ga_runs_total: i64,
+    /// Generations computed over all GA runs (a finished run counts its whole budget).
+    pub generations_done: i64,
+    pub generations_total: i64,
+}
+
+/// A study as listed (without its result).
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct StudyRecord {
+    pub id: i64,
+    pub state: StudyState,
+    pub trial_ids: Vec<i64>,
+    #[schema(value_type = Object)]
+    pub config: Value,
+    pub progress: Progress,
+    /// Why the study failed (state `failed`).
+    pub error: Option<String>,
+    /// A cancel was asked for and the study has not stopped yet.
+    pub cancel_requested: bool,
+    pub created_at: i64,
+    pub updated_at: i64,
+    pub started_at: Option<i64>,
+    pub finished_at: Option<i64>,
+}
+
+/// One GA run to create with a study.
+#[derive(Clone, Debug)]
+pub struct NewGaRun {
+    pub run_index: i64,
+    pub trial_index: i64,
+    pub filter: String,
+    pub calibration: String,
+    pub start_point: i64,
+}
+
+/// A study to insert (queued, with its GA runs pending and its job enqueued).
+pub struct NewStudy {
+    pub config_json: String,
+    pub trial_ids: Vec<i64>,
+    pub runs: Vec<NewGaRun>,
+    pub generations_per_run: i64,
+}
+
+/// Why a study could not be created.
+#[derive(Debug)]
+pub enum CreateStudyOutcome {
+    Created(StudyRecord),
+    /// A trial id that does not exist (deleted meanwhile): its position in the request.
+    UnknownTrial {
+        position: usize,
+        id: i64,
+    },
+}
+
+/// One GA run's stored state.
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct GaRunRecord {
+    pub run_index: i64,
+    pub trial_index: i64,
+    pub filter: String,
+    pub calibration: String,
+    pub start_point: i64,
+    pub status: RunStatus,
+    /// The generation of the saved GA state (0 = the initial population).
+    pub generation: Option<i64>,
+    /// How many times a worker started or resumed this run.
+    pub attempts: i64,
+    /// The generation the latest attempt resumed from (absent for a fresh start).
+    pub resumed_from: Option<i64>,
+    pub updated_at: i64,
+    /// The saved `GaState` (JSON), when the job runner asks for it.
+    #[serde(skip)]
+    pub ga_state: Option<String>,
+    /// The `GaRunResult` (JSON) of a done run, when the job runner asks for it.
+    #[serde(skip)]
+    pub result: Option<String>,
+}
+
+/// What `DELETE /api/trials/{id}` found.
+#[derive(Debug)]
+pub enum DeleteTrialOutcome {
+    Deleted,
+    NotFound,
+    /// Studies that use the trial (deletion refused).
+    InUse(Vec<i64>),
+}
+
+/// What a cancel request found.
+#[derive(Debug)]
+pub enum CancelOutcome {
+    NotFound,
+    /// Queued: cancelled at once, nothing ran.
+    Cancelled(StudyRecord),
+    /// Running: the worker will stop at the end of the generation in flight.
+    Requested(StudyRecord),
+    /// Already completed, failed or cancelled.
+    AlreadyFinished(StudyRecord),
+}
+
+/// A job a worker has claimed.
+#[derive(Clone, Debug)]
+pub struct ClaimedJob {
+    pub study_id: i64,
+    pub config_json: String,
+    pub trial_ids: Vec<i64>,
+    /// How many times the job has been claimed, this claim included (> 1 after a restart).
+    pub claims: i64,
+}
+
+/// The result of a fenced write.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fenced<T = ()> {
+    /// Written; for progress-changing writes, the study's progress after it.
+    Written(T),
+    /// The worker's lease is gone (expired and taken, or the job finished): nothing written.
+    LeaseLost,
+}
+
+/// What a heartbeat learned.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Heartbeat {
+    Renewed { cancel_requested: bool },
+    LeaseLost,
+}
+
+/// How a job ended, as the worker records it.
+#[derive(Clone, Debug)]
+pub enum JobEnd {
+    /// The StudyResult JSON and the parameter rows for cross-study queries.
+    Completed {
+        result_json: String,
+        parameter_sets: Vec<ParameterRow>,
+    },
+    Failed {
+        error: String,
+    },
+    Cancelled,
+}
+
+/// A tuned parameter set of a completed study.
+#[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ParameterRow {
+    pub study_id: i64,
+    pub run_index: i64,
+    pub trial_id: i64,
+    pub trial_name: String,
+    pub filter: String,
+    pub calibration: String,
+    pub start_point: i64,
+    pub training_rmse_deg: f64,
+    /// The trial's segments, in the order of the per-segment parameters.
+    pub segments: Vec<String>,
+    /// The `ParameterSet` of the study result (filter, calibration, start,
+    /// training_rmse_deg, values, at_bounds, stop, generations, evaluations).
+    #[schema(value_type = Object)]
+    pub parameter_set: Value,
+}
+
+/// Filters of `GET /api/parameters` (all optional).
+#[derive(Clone, Debug, Default)]
+pub struct ParameterQuery {
+    pub filter: Option<String>,
+    pub calibration: Option<String>,
+    pub trial_id: Option<i64>,
+    pub study_id: Option<i64>,
+}
+
+/// The service's storage.
+#[async_trait::async_trait]
+pub trait Store: Send + Sync + 'static {
+    /// Apply pending migrations.
+    async fn migrate(&self) -> StoreResult<()>;
+    /// Whether the database answers (for `/healthz`).
+    async fn ping(&self) -> StoreResult<()>;
+
+    async fn insert_trial(&self, trial: NewTrial) -> StoreResult<TrialRecord>;
+    /// Insert `trial` unless the marker `once_key` is already set, and set it, in one
+    /// transaction (so the bundled trial is loaded once per database, even if two processes
+    /// start together, and not again after a user deleted it).
+    async fn insert_trial_once(&self, once_key: &str, trial: NewTrial) -> StoreResult<Option<TrialRecord>>;
+    async fn list_trials(&self) -> StoreResult<Vec<TrialRecord>>;
+    async fn get_trial(&self, id: i64) -> StoreResult<Option<TrialRecord>>;
+    /// The stored `Trial` JSON.
+    async fn trial_data(&self, id: i64) -> StoreResult<Option<String>>;
+    async fn delete_trial(&self, id: i64) -> StoreResult<DeleteTrialOutcome>;
+
+    /// Insert a queued study, its GA runs and its job, in one transaction that also checks
+    /// that every trial still exists.
+    async fn create_study(&self, study: NewStudy) -> StoreResult<CreateStudyOutcome>;
+    async fn list_studies(&self) -> StoreResult<Vec<StudyRecord>>;
+    async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>>;
+    /// The StudyResult JSON of a completed study.
+    async fn study_result(&self, id: i64) -> StoreResult<Option<String>>;
+    /// GA runs of a study; `with_documents` also loads the saved state and result.
+    async fn ga_runs(&self, study_id: i64, with_documents: bool) -> StoreResult<Vec<GaRunRecord>>;
+    async fn request_cancel(&self, id: i64, now_ms: i64) -> StoreResult<CancelOutcome>;
+
+    /// Claim the oldest queued job, or one whose lease expired, for `lease_ms`.
+    async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>>;
+    async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat>;
+    /// A GA run starts or resumes (`resumed_from` = the generation of its saved state).
+    async fn start_run(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        resumed_from: Option<i64>,
+        now_ms: i64,
+    ) -> StoreResult<Fenced>;
+    /// Save a run's GA state after a generation and update the study's progress.
+    async fn save_generation(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        generation: i64,
+        ga_state_json: &str,
+        now_ms: i64,
+    ) -> StoreResult<Fenced<Progress>>;
+    /// Record a run's result (status `done`) and update the study's progress.
+    async fn finish_run(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        result_json: &str,
+        now_ms: i64,
+    ) -> StoreResult<Fenced<Progress>>;
+    /// End a job: record the outcome, remove it from the queue.
+    async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced>;
+    /// Give a job back (graceful shutdown): it becomes claimable at once, state `queued`.
+    async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()>;
+
+    async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>>;
+}

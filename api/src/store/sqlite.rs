@@ -1,0 +1,648 @@
+//! The SQLite backend: one database file (or `sqlite::memory:` for tests), WAL journal,
+//! a busy timeout, and write transactions that take the write lock up front
+//! (`BEGIN IMMEDIATE`), so two writers never both read and then fail to upgrade.
+//!
+//! Durability: WAL with `synchronous = FULL`, so a committed transaction — in particular
+//! the GA state saved after each generation — survives a process kill and a power cut.
+
+use std::str::FromStr;
+use std::time::Duration;
+
+use serde_json::Value;
+use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{Row, SqlitePool};
+
+use super::*;
+
+/// SQLite storage.
+#[derive(Clone)]
+pub struct SqliteStore {
+    pool: SqlitePool,
+}
+
+const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
+
+impl SqliteStore {
+    /// Open (creating the file if missing) `url`, e.g. `sqlite://kftune.sqlite` or
+    /// `sqlite::memory:`.
+    pub async fn connect(url: &str) -> StoreResult<Self> {
+        let in_memory = url.contains(":memory:") || url.contains("mode=memory");
+        let mut options = SqliteConnectOptions::from_str(url)?
+            .create_if_missing(true)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(10));
+        if !in_memory {
+            options = options.journal_mode(SqliteJournalMode::Wal).synchronous(SqliteSynchronous::Full);
+        }
+        // An in-memory database lives in its connection: keep exactly one, forever.
+        let pool = if in_memory {
+            SqlitePoolOptions::new()
+                .max_connections(1)
+                .min_connections(1)
+                .idle_timeout(None)
+                .max_lifetime(None)
+                .connect_with(options)
+                .await?
+        } else {
+            SqlitePoolOptions::new().max_connections(8).connect_with(options).await?
+        };
+        Ok(Self { pool })
+    }
+
+    /// The pool, for tests that inspect the database.
+    pub fn pool(&self) -> &SqlitePool {
+        &self.pool
+    }
+}
+
+fn parse_json(text: &str, what: &str) -> StoreResult<Value> {
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
+}
+
+fn trial_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<TrialRecord> {
+    Ok(TrialRecord {
+        id: row.try_get("id")?,
+        name: row.try_get("name")?,
+        source: row.try_get("source")?,
+        created_at: row.try_get("created_at")?,
+        summary: parse_json(&row.try_get::<String, _>("summary")?, "trial summary")?,
+    })
+}
+
+const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_runs_done, s.ga_runs_total, \
+     s.generations_done, s.generations_total, s.error, s.created_at, s.updated_at, s.started_at, s.finished_at, \
+     (SELECT group_concat(trial_id, ',') FROM (SELECT trial_id FROM study_trials t WHERE t.study_id = s.id ORDER BY position)) AS trial_ids";
+
+fn study_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<StudyRecord> {
+    let ids: Option<String> = row.try_get("trial_ids")?;
+    let trial_ids = ids
+        .unwrap_or_default()
+        .split(',')
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<i64>().map_err(|e| StoreError::Corrupt(format!("trial id {s:?}: {e}"))))
+        .collect::<StoreResult<Vec<i64>>>()?;
+    Ok(StudyRecord {
+        id: row.try_get("id")?,
+        state: StudyState::parse(&row.try_get::<String, _>("state")?)?,
+        trial_ids,
+        config: parse_json(&row.try_get::<String, _>("config")?, "study config")?,
+        progress: Progress {
+            ga_runs_done: row.try_get("ga_runs_done")?,
+            ga_runs_total: row.try_get("ga_runs_total")?,
+            generations_done: row.try_get("generations_done")?,
+            generations_total: row.try_get("generations_total")?,
+        },
+        error: row.try_get("error")?,
+        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
+        created_at: row.try_get("created_at")?,
+        updated_at: row.try_get("updated_at")?,
+        started_at: row.try_get("started_at")?,
+        finished_at: row.try_get("finished_at")?,
+    })
+}
+
+async fn fetch_study<'e, E: sqlx::SqliteExecutor<'e>>(executor: E, id: i64) -> StoreResult<Option<StudyRecord>> {
+    let sql = format!("SELECT {STUDY_COLUMNS} FROM studies s WHERE s.id = ?");
+    sqlx::query(&sql).bind(id).fetch_optional(executor).await?.as_ref().map(study_record).transpose()
+}
+
+/// Whether `worker` holds the job of `study_id` now (the fence of every job-side write).
+async fn holds_lease(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    worker: &str,
+    study_id: i64,
+    now_ms: i64,
+) -> StoreResult<bool> {
+    let held: Option<i64> =
+        sqlx::query_scalar("SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?")
+            .bind(study_id)
+            .bind(worker)
+            .bind(now_ms)
+            .fetch_optional(&mut **tx)
+            .await?;
+    Ok(held.is_some())
+}
+
+/// Recompute a study's progress from its GA runs (a done run counts its whole budget).
+async fn refresh_progress(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    study_id: i64,
+    now_ms: i64,
+) -> StoreResult<Progress> {
+    let row = sqlx::query(
+        "UPDATE studies SET \
+           ga_runs_done = (SELECT count(*) FROM ga_runs WHERE study_id = ?1 AND status = 'done'), \
+           generations_done = min(generations_total, (SELECT coalesce(sum(CASE WHEN status = 'done' \
+               THEN generations_total / max(ga_runs_total, 1) ELSE coalesce(generation, 0) END), 0) \
+               FROM ga_runs WHERE study_id = ?1)), \
+           updated_at = ?2 \
+         WHERE id = ?1 \
+         RETURNING ga_runs_done, ga_runs_total, generations_done, generations_total",
+    )
+    .bind(study_id)
+    .bind(now_ms)
+    .fetch_one(&mut **tx)
+    .await?;
+    Ok(Progress {
+        ga_runs_done: row.try_get("ga_runs_done")?,
+        ga_runs_total: row.try_get("ga_runs_total")?,
+        generations_done: row.try_get("generations_done")?,
+        generations_total: row.try_get("generations_total")?,
+    })
+}
+
+#[async_trait::async_trait]
+impl Store for SqliteStore {
+    async fn migrate(&self) -> StoreResult<()> {
+        sqlx::migrate!("../migrations").run(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn insert_trial(&self, trial: NewTrial) -> StoreResult<TrialRecord> {
+        let now = crate::now_ms();
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO trials (name, source, created_at, summary, trial) VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&trial.name)
+        .bind(&trial.source)
+        .bind(now)
+        .bind(trial.summary.to_string())
+        .bind(&trial.trial_json)
+        .fetch_one(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(TrialRecord { id, name: trial.name, source: trial.source, created_at: now, summary: trial.summary })
+    }
+
+    async fn insert_trial_once(&self, once_key: &str, trial: NewTrial) -> StoreResult<Option<TrialRecord>> {
+        let now = crate::now_ms();
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let set: Option<String> =
+            sqlx::query_scalar("SELECT value FROM meta WHERE key = ?").bind(once_key).fetch_optional(&mut *tx).await?;
+        if set.is_some() {
+            return Ok(None);
+        }
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO trials (name, source, created_at, summary, trial) VALUES (?, ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&trial.name)
+        .bind(&trial.source)
+        .bind(now)
+        .bind(trial.summary.to_string())
+        .bind(&trial.trial_json)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query("INSERT INTO meta (key, value) VALUES (?, ?)")
+            .bind(once_key)
+            .bind(id.to_string())
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(Some(TrialRecord { id, name: trial.name, source: trial.source, created_at: now, summary: trial.summary }))
+    }
+
+    async fn list_trials(&self) -> StoreResult<Vec<TrialRecord>> {
+        sqlx::query("SELECT id, name, source, created_at, summary FROM trials ORDER BY id")
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(trial_record)
+            .collect()
+    }
+
+    async fn get_trial(&self, id: i64) -> StoreResult<Option<TrialRecord>> {
+        sqlx::query("SELECT id, name, source, created_at, summary FROM trials WHERE id = ?")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .as_ref()
+            .map(trial_record)
+            .transpose()
+    }
+
+    async fn trial_data(&self, id: i64) -> StoreResult<Option<String>> {
+        Ok(sqlx::query_scalar("SELECT trial FROM trials WHERE id = ?").bind(id).fetch_optional(&self.pool).await?)
+    }
+
+    async fn delete_trial(&self, id: i64) -> StoreResult<DeleteTrialOutcome> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let exists: Option<i64> =
+            sqlx::query_scalar("SELECT id FROM trials WHERE id = ?").bind(id).fetch_optional(&mut *tx).await?;
+        if exists.is_none() {
+            return Ok(DeleteTrialOutcome::NotFound);
+        }
+        let users: Vec<i64> =
+            sqlx::query_scalar("SELECT DISTINCT study_id FROM study_trials WHERE trial_id = ? ORDER BY study_id")
+                .bind(id)
+                .fetch_all(&mut *tx)
+                .await?;
+        if !users.is_empty() {
+            return Ok(DeleteTrialOutcome::InUse(users));
+        }
+        sqlx::query("DELETE FROM trials WHERE id = ?").bind(id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(DeleteTrialOutcome::Deleted)
+    }
+
+    async fn create_study(&self, study: NewStudy) -> StoreResult<CreateStudyOutcome> {
+        let now = crate::now_ms();
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        for (position, id) in study.trial_ids.iter().enumerate() {
+            let exists: Option<i64> =
+                sqlx::query_scalar("SELECT id FROM trials WHERE id = ?").bind(id).fetch_optional(&mut *tx).await?;
+            if exists.is_none() {
+                return Ok(CreateStudyOutcome::UnknownTrial { position, id: *id });
+            }
+        }
+        let runs_total = study.runs.len() as i64;
+        let study_id: i64 = sqlx::query_scalar(
+            "INSERT INTO studies (config, state, ga_runs_total, generations_total, created_at, updated_at) \
+             VALUES (?, 'queued', ?, ?, ?, ?) RETURNING id",
+        )
+        .bind(&study.config_json)
+        .bind(runs_total)
+        .bind(runs_total * study.generations_per_run)
+        .bind(now)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?;
+        for (position, id) in study.trial_ids.iter().enumerate() {
+            sqlx::query("INSERT INTO study_trials (study_id, position, trial_id) VALUES (?, ?, ?)")
+                .bind(study_id)
+                .bind(position as i64)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        for run in &study.runs {
+            sqlx::query(
+                "INSERT INTO ga_runs (study_id, run_index, trial_index, filter, calibration, start_point, status, updated_at) \
+                 VALUES (?, ?, ?, ?, ?, ?, 'pending', ?)",
+            )
+            .bind(study_id)
+            .bind(run.run_index)
+            .bind(run.trial_index)
+            .bind(&run.filter)
+            .bind(&run.calibration)
+            .bind(run.start_point)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        sqlx::query("INSERT INTO jobs (study_id, enqueued_at) VALUES (?, ?)")
+            .bind(study_id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        let record = fetch_study(&mut *tx, study_id).await?.expect("the study was just inserted");
+        tx.commit().await?;
+        Ok(CreateStudyOutcome::Created(record))
+    }
+
+    async fn list_studies(&self) -> StoreResult<Vec<StudyRecord>> {
+        let sql = format!("SELECT {STUDY_COLUMNS} FROM studies s ORDER BY s.id");
+        sqlx::query(&sql).fetch_all(&self.pool).await?.iter().map(study_record).collect()
+    }
+
+    async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>> {
+        fetch_study(&self.pool, id).await
+    }
+
+    async fn study_result(&self, id: i64) -> StoreResult<Option<String>> {
+        Ok(sqlx::query_scalar("SELECT result FROM studies WHERE id = ? AND state = 'completed'")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .flatten())
+    }
+
+    async fn ga_runs(&self, study_id: i64, with_documents: bool) -> StoreResult<Vec<GaRunRecord>> {
+        let documents = if with_documents { "ga_state, result" } else { "NULL AS ga_state, NULL AS result" };
+        let sql = format!(
+            "SELECT run_index, trial_index, filter, calibration, start_point, status, generation, attempts, \
+             resumed_from, updated_at, {documents} FROM ga_runs WHERE study_id = ? ORDER BY run_index"
+        );
+        sqlx::query(&sql)
+            .bind(study_id)
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(|row| {
+                Ok(GaRunRecord {
+                    run_index: row.try_get("run_index")?,
+                    trial_index: row.try_get("trial_index")?,
+                    filter: row.try_get("filter")?,
+                    calibration: row.try_get("calibration")?,
+                    start_point: row.try_get("start_point")?,
+                    status: RunStatus::parse(&row.try_get::<String, _>("status")?)?,
+                    generation: row.try_get("generation")?,
+                    attempts: row.try_get("attempts")?,
+                    resumed_from: row.try_get("resumed_from")?,
+                    updated_at: row.try_get("updated_at")?,
+                    ga_state: row.try_get("ga_state")?,
+                    result: row.try_get("result")?,
+                })
+            })
+            .collect()
+    }
+
+    async fn request_cancel(&self, id: i64, now_ms: i64) -> StoreResult<CancelOutcome> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let Some(study) = fetch_study(&mut *tx, id).await? else {
+            return Ok(CancelOutcome::NotFound);
+        };
+        if study.state.is_terminal() {
+            return Ok(CancelOutcome::AlreadyFinished(study));
+        }
+        // A queued study nobody holds is cancelled here and now; one a worker holds (or
+        // whose lease merely expired) is flagged, and its worker stops it.
+        let held: Option<i64> = sqlx::query_scalar(
+            "SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner IS NOT NULL AND lease_expires_at > ?",
+        )
+        .bind(id)
+        .bind(now_ms)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let outcome_is_immediate = held.is_none();
+        if outcome_is_immediate {
+            sqlx::query(
+                "UPDATE studies SET state = 'cancelled', cancel_requested = 1, updated_at = ?, finished_at = ? WHERE id = ?",
+            )
+            .bind(now_ms)
+            .bind(now_ms)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+            sqlx::query("DELETE FROM jobs WHERE study_id = ?").bind(id).execute(&mut *tx).await?;
+        } else {
+            sqlx::query("UPDATE studies SET cancel_requested = 1, updated_at = ? WHERE id = ?")
+                .bind(now_ms)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        let study = fetch_study(&mut *tx, id).await?.expect("the study exists in this transaction");
+        tx.commit().await?;
+        Ok(if outcome_is_immediate { CancelOutcome::Cancelled(study) } else { CancelOutcome::Requested(study) })
+    }
+
+    async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let row = sqlx::query(
+            "SELECT j.study_id, s.config FROM jobs j JOIN studies s ON s.id = j.study_id \
+             WHERE j.lease_owner IS NULL OR j.lease_expires_at <= ? ORDER BY j.enqueued_at, j.study_id LIMIT 1",
+        )
+        .bind(now_ms)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(row) = row else {
+            return Ok(None);
+        };
+        let study_id: i64 = row.try_get("study_id")?;
+        let config_json: String = row.try_get("config")?;
+        let claims: i64 = sqlx::query_scalar(
+            "UPDATE jobs SET lease_owner = ?, lease_expires_at = ?, heartbeat_at = ?, claims = claims + 1 \
+             WHERE study_id = ? RETURNING claims",
+        )
+        .bind(worker)
+        .bind(now_ms + lease_ms)
+        .bind(now_ms)
+        .bind(study_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query(
+            "UPDATE studies SET state = 'running', updated_at = ?, started_at = coalesce(started_at, ?) WHERE id = ?",
+        )
+        .bind(now_ms)
+        .bind(now_ms)
+        .bind(study_id)
+        .execute(&mut *tx)
+        .await?;
+        let trial_ids: Vec<i64> =
+            sqlx::query_scalar("SELECT trial_id FROM study_trials WHERE study_id = ? ORDER BY position")
+                .bind(study_id)
+                .fetch_all(&mut *tx)
+                .await?;
+        tx.commit().await?;
+        Ok(Some(ClaimedJob { study_id, config_json, trial_ids, claims }))
+    }
+
+    async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+            return Ok(Heartbeat::LeaseLost);
+        }
+        sqlx::query("UPDATE jobs SET lease_expires_at = ?, heartbeat_at = ? WHERE study_id = ?")
+            .bind(now_ms + lease_ms)
+            .bind(now_ms)
+            .bind(study_id)
+            .execute(&mut *tx)
+            .await?;
+        let cancel: i64 = sqlx::query_scalar("SELECT cancel_requested FROM studies WHERE id = ?")
+            .bind(study_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(Heartbeat::Renewed { cancel_requested: cancel != 0 })
+    }
+
+    async fn start_run(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        resumed_from: Option<i64>,
+        now_ms: i64,
+    ) -> StoreResult<Fenced> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        sqlx::query(
+            "UPDATE ga_runs SET attempts = attempts + 1, resumed_from = ?, updated_at = ? \
+             WHERE study_id = ? AND run_index = ? AND status != 'done'",
+        )
+        .bind(resumed_from)
+        .bind(now_ms)
+        .bind(study_id)
+        .bind(run_index)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Fenced::Written(()))
+    }
+
+    async fn save_generation(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        generation: i64,
+        ga_state_json: &str,
+        now_ms: i64,
+    ) -> StoreResult<Fenced<Progress>> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        sqlx::query(
+            "UPDATE ga_runs SET status = 'running', generation = ?, ga_state = ?, updated_at = ? \
+             WHERE study_id = ? AND run_index = ? AND status != 'done'",
+        )
+        .bind(generation)
+        .bind(ga_state_json)
+        .bind(now_ms)
+        .bind(study_id)
+        .bind(run_index)
+        .execute(&mut *tx)
+        .await?;
+        let progress = refresh_progress(&mut tx, study_id, now_ms).await?;
+        tx.commit().await?;
+        Ok(Fenced::Written(progress))
+    }
+
+    async fn finish_run(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        result_json: &str,
+        now_ms: i64,
+    ) -> StoreResult<Fenced<Progress>> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        // The final GA state is inside the result; the separate copy is no longer needed.
+        sqlx::query(
+            "UPDATE ga_runs SET status = 'done', result = ?, ga_state = NULL, updated_at = ? \
+             WHERE study_id = ? AND run_index = ? AND status != 'done'",
+        )
+        .bind(result_json)
+        .bind(now_ms)
+        .bind(study_id)
+        .bind(run_index)
+        .execute(&mut *tx)
+        .await?;
+        let progress = refresh_progress(&mut tx, study_id, now_ms).await?;
+        tx.commit().await?;
+        Ok(Fenced::Written(progress))
+    }
+
+    async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        match end {
+            JobEnd::Completed { result_json, parameter_sets } => {
+                sqlx::query(
+                    "UPDATE studies SET state = 'completed', result = ?, ga_runs_done = ga_runs_total, \
+                     generations_done = generations_total, updated_at = ?, finished_at = ? WHERE id = ?",
+                )
+                .bind(&result_json)
+                .bind(now_ms)
+                .bind(now_ms)
+                .bind(study_id)
+                .execute(&mut *tx)
+                .await?;
+                for p in &parameter_sets {
+                    sqlx::query(
+                        "INSERT INTO parameter_sets (study_id, run_index, trial_id, trial_name, filter, calibration, \
+                         start_point, training_rmse_deg, segments, parameter_set) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    )
+                    .bind(study_id)
+                    .bind(p.run_index)
+                    .bind(p.trial_id)
+                    .bind(&p.trial_name)
+                    .bind(&p.filter)
+                    .bind(&p.calibration)
+                    .bind(p.start_point)
+                    .bind(p.training_rmse_deg)
+                    .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
+                    .bind(p.parameter_set.to_string())
+                    .execute(&mut *tx)
+                    .await?;
+                }
+            }
+            JobEnd::Failed { error } => {
+                sqlx::query(
+                    "UPDATE studies SET state = 'failed', error = ?, updated_at = ?, finished_at = ? WHERE id = ?",
+                )
+                .bind(error)
+                .bind(now_ms)
+                .bind(now_ms)
+                .bind(study_id)
+                .execute(&mut *tx)
+                .await?;
+            }
+            JobEnd::Cancelled => {
+                sqlx::query("UPDATE studies SET state = 'cancelled', updated_at = ?, finished_at = ? WHERE id = ?")
+                    .bind(now_ms)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+        }
+        sqlx::query("DELETE FROM jobs WHERE study_id = ?").bind(study_id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(Fenced::Written(()))
+    }
+
+    async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if holds_lease(&mut tx, worker, study_id, now_ms).await? {
+            sqlx::query("UPDATE jobs SET lease_owner = NULL, lease_expires_at = 0 WHERE study_id = ?")
+                .bind(study_id)
+                .execute(&mut *tx)
+                .await?;
+            sqlx::query("UPDATE studies SET state = 'queued', updated_at = ? WHERE id = ? AND state = 'running'")
+                .bind(now_ms)
+                .bind(study_id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>> {
+        let rows = sqlx::query(
+            "SELECT study_id, run_index, trial_id, trial_name, filter, calibration, start_point, training_rmse_deg, \
+             segments, parameter_set FROM parameter_sets \
+             WHERE (?1 IS NULL OR filter = ?1) AND (?2 IS NULL OR calibration = ?2) AND (?3 IS NULL OR trial_id = ?3) \
+               AND (?4 IS NULL OR study_id = ?4) \
+             ORDER BY study_id, run_index",
+        )
+        .bind(&query.filter)
+        .bind(&query.calibration)
+        .bind(query.trial_id)
+        .bind(query.study_id)
+        .fetch_all(&self.pool)
+        .await?;
+        rows.iter()
+            .map(|row| {
+                Ok(ParameterRow {
+                    study_id: row.try_get("study_id")?,
+                    run_index: row.try_get("run_index")?,
+                    trial_id: row.try_get("trial_id")?,
+                    trial_name: row.try_get("trial_name")?,
+                    filter: row.try_get("filter")?,
+                    calibration: row.try_get("calibration")?,
+                    start_point: row.try_get("start_point")?,
+                    training_rmse_deg: row.try_get("training_rmse_deg")?,
+                    segments: serde_json::from_str(&row.try_get::<String, _>("segments")?)
+                        .map_err(|e| StoreError::Corrupt(format!("segment names: {e}")))?,
+                    parameter_set: parse_json(&row.try_get::<String, _>("parameter_set")?, "parameter set")?,
+                })
+            })
+            .collect()
+    }
+}
