@@ -85,6 +85,36 @@ fn manifest_name(file_name: Option<&str>, text: &str) -> &'static str {
     }
 }
 
+/// The part name a client sent in RFC 5987 form (`name*=utf-8''calibrations%2Fcal1.json`;
+/// reqwest does this for names with `/`), which the multipart parser does not read itself.
+fn extended_name(headers: &axum::http::HeaderMap) -> Option<String> {
+    let disposition = headers.get(header::CONTENT_DISPOSITION)?.to_str().ok()?;
+    let value = disposition.split(';').map(str::trim).find_map(|p| p.strip_prefix("name*="))?;
+    let encoded = value.trim_matches('"');
+    let encoded = match encoded.find("''") {
+        Some(i) => &encoded[i + 2..],
+        None => encoded,
+    };
+    percent_decode(encoded)
+}
+
+fn percent_decode(s: &str) -> Option<String> {
+    let bytes = s.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i] == b'%' {
+            let hex = std::str::from_utf8(bytes.get(i + 1..i + 3)?).ok()?;
+            out.push(u8::from_str_radix(hex, 16).ok()?);
+            i += 3;
+        } else {
+            out.push(bytes[i]);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
 enum Submission {
     Files { manifest_name: &'static str, manifest_text: String, files: BTreeMap<String, Vec<u8>> },
     Document(Box<TrialDocument>),
@@ -102,7 +132,10 @@ async fn read_multipart(state: &AppState, request: Request) -> Result<Submission
             Ok(None) => break,
             Err(e) => return Err(body_error(limit, e.status(), e.body_text())),
         };
-        let name = field.name().unwrap_or_default().to_string();
+        let name = match field.name() {
+            Some(n) => n.to_string(),
+            None => extended_name(field.headers()).unwrap_or_default(),
+        };
         let file_name = field.file_name().map(str::to_string);
         let bytes = field.bytes().await.map_err(|e| body_error(limit, e.status(), e.body_text()))?;
         if name.is_empty() {

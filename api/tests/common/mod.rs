@@ -1,0 +1,221 @@
+//! Test harness: the real service on port 0 with its own temporary database, a reqwest
+//! client, the bundled trial as multipart, an SSE follower, and the in-process CLI path
+//! (`Study::run_all`) to compare numbers with.
+#![allow(dead_code)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use api::ServerConfig;
+use api::jobs::JobTiming;
+use futures::StreamExt;
+use optimizer::ga::Cancellation;
+use optimizer::study::{Study, StudyConfig};
+use optimizer::trial::import::{ImportOptions, import_dir};
+use serde_json::Value;
+
+/// The bundled trial directory.
+pub fn bundled_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk")
+}
+
+/// The files of a trial directory, by the relative names its manifest uses.
+pub fn trial_files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                walk(root, &path, out);
+            } else {
+                let name = path.strip_prefix(root).unwrap().to_string_lossy().replace('\\', "/");
+                out.insert(name, std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+/// A multipart form: the manifest as the `manifest` part, every other file as a part named
+/// by its relative path.
+pub fn trial_form(files: &BTreeMap<String, Vec<u8>>) -> reqwest::multipart::Form {
+    let mut form = reqwest::multipart::Form::new();
+    for (name, bytes) in files {
+        let part = reqwest::multipart::Part::bytes(bytes.clone()).file_name(name.clone());
+        form = if name == "trial.toml" || name == "trial.json" {
+            form.part("manifest", part)
+        } else {
+            form.part(name.clone(), part)
+        };
+    }
+    form
+}
+
+pub struct TestApp {
+    pub base: String,
+    pub client: reqwest::Client,
+    pub handle: Option<api::ServerHandle>,
+    pub database_url: String,
+    pub dir: tempfile::TempDir,
+}
+
+/// The test defaults: a file database in a fresh temporary directory, loopback port 0,
+/// two GA threads, no bundled trial (tests submit it themselves), short leases.
+pub fn test_config(dir: &Path) -> ServerConfig {
+    let mut config = ServerConfig::new(format!("sqlite://{}", dir.join("kftune.sqlite").display()));
+    config.bind = "127.0.0.1:0".parse().unwrap();
+    config.workers = 2;
+    config.load_bundled = false;
+    config.timing = JobTiming::with_lease(Duration::from_secs(2));
+    config
+}
+
+pub async fn spawn_app() -> TestApp {
+    spawn_app_with(|_| {}).await
+}
+
+pub async fn spawn_app_with(adjust: impl FnOnce(&mut ServerConfig)) -> TestApp {
+    let dir = tempfile::tempdir().unwrap();
+    let mut config = test_config(dir.path());
+    adjust(&mut config);
+    start_on(dir, config).await
+}
+
+/// Start (again) on an existing directory and configuration.
+pub async fn start_on(dir: tempfile::TempDir, config: ServerConfig) -> TestApp {
+    let database_url = config.database_url.clone();
+    let handle = api::start(config).await.expect("the service starts");
+    TestApp {
+        base: format!("http://{}", handle.addr),
+        client: reqwest::Client::new(),
+        handle: Some(handle),
+        database_url,
+        dir,
+    }
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    pub async fn get_json(&self, path: &str) -> (u16, Value) {
+        let r = self.client.get(self.url(path)).send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap())
+    }
+
+    pub async fn post_json(&self, path: &str, body: &Value) -> (u16, Value) {
+        let r = self.client.post(self.url(path)).json(body).send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap())
+    }
+
+    /// Submit the bundled trial by multipart; returns its id.
+    pub async fn submit_bundled(&self) -> i64 {
+        let r = self
+            .client
+            .post(self.url("/api/trials"))
+            .multipart(trial_form(&trial_files(&bundled_dir())))
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        let body: Value = r.json().await.unwrap();
+        assert_eq!(status, 201, "{body}");
+        body["id"].as_i64().unwrap()
+    }
+
+    /// Start a study; returns its id.
+    pub async fn start_study(&self, body: &Value) -> i64 {
+        let (status, created) = self.post_json("/api/studies", body).await;
+        assert_eq!(status, 202, "{created}");
+        created["id"].as_i64().unwrap()
+    }
+
+    /// Follow a study's SSE stream to its end (or until `stop` says so); returns the events.
+    pub async fn follow(&self, id: i64, stop: impl FnMut(&str, &Value) -> bool) -> Vec<(String, Value)> {
+        follow_events(&self.client, &self.url(&format!("/api/studies/{id}/events")), stop).await
+    }
+
+    /// Follow the study to its end and return its final state.
+    pub async fn wait_finished(&self, id: i64) -> String {
+        let events = self.follow(id, |_, _| false).await;
+        events.last().map(|(name, _)| name.clone()).unwrap_or_default()
+    }
+
+    pub async fn shutdown(mut self) -> (tempfile::TempDir, String) {
+        if let Some(h) = self.handle.take() {
+            h.shutdown().await.unwrap();
+        }
+        (self.dir, self.database_url)
+    }
+}
+
+/// Read server-sent events from `url` until the stream ends or `stop(event, data)` is true.
+pub async fn follow_events(
+    client: &reqwest::Client,
+    url: &str,
+    mut stop: impl FnMut(&str, &Value) -> bool,
+) -> Vec<(String, Value)> {
+    let response = client.get(url).send().await.unwrap();
+    assert_eq!(response.status().as_u16(), 200);
+    assert!(response.headers()["content-type"].to_str().unwrap().starts_with("text/event-stream"));
+    let mut stream = response.bytes_stream();
+    let mut buffer = String::new();
+    let mut events = Vec::new();
+    while let Some(chunk) = stream.next().await {
+        buffer.push_str(&String::from_utf8_lossy(&chunk.unwrap()));
+        while let Some(end) = buffer.find("\n\n") {
+            let block: String = buffer.drain(..end + 2).collect();
+            let mut name = "message".to_string();
+            let mut data = String::new();
+            for line in block.lines() {
+                if let Some(n) = line.strip_prefix("event:") {
+                    name = n.trim().to_string();
+                } else if let Some(d) = line.strip_prefix("data:") {
+                    data.push_str(d.trim());
+                }
+            }
+            if data.is_empty() {
+                continue; // keep-alive comment
+            }
+            let value: Value = serde_json::from_str(&data).unwrap();
+            let done = stop(&name, &value);
+            events.push((name, value));
+            if done {
+                return events;
+            }
+        }
+    }
+    events
+}
+
+/// What `kftune tune` computes for the bundled trial and `config`, as JSON.
+pub fn cli_result(config: StudyConfig) -> Value {
+    let trial = import_dir(&bundled_dir(), &ImportOptions::default()).unwrap();
+    let study = Study::new(vec![trial], config).unwrap();
+    let result = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    serde_json::to_value(result).unwrap()
+}
+
+/// The small study the tests run: its request body and the configuration it resolves to.
+pub fn small_study(trial: i64, seed: u64) -> (Value, StudyConfig) {
+    let body = serde_json::json!({
+        "trials": [trial],
+        "filters": ["local", "markovian"],
+        "calibrations": ["cal1", "cal3"],
+        "population": 12,
+        "generations": 4,
+        "seed": seed,
+    });
+    let mut config = StudyConfig::default();
+    config.filters = vec![optimizer::filters::FilterKind::Local, optimizer::filters::FilterKind::Markovian];
+    config.calibrations = vec!["cal1".into(), "cal3".into()];
+    config.ga.population = 12;
+    config.ga.generations = 4;
+    config.seed = seed;
+    (body, config)
+}
