@@ -21,6 +21,7 @@
 
 use super::params::Unreliable;
 use super::prepared::{PreparedInputs, Run};
+use super::simd::Lanes8;
 
 /// Per-lane accumulators of one run.
 #[derive(Clone, Debug)]
@@ -320,110 +321,138 @@ pub struct MarkovianLanes<const L: usize> {
 pub const MARKOVIAN_MAX_SEGMENTS: usize = 8;
 
 /// Apply one scalar measurement row with two non-zero entries `h[ia] = ha`, `h[ib] = hb`
-/// (`ib` may equal `ia` with `hb = 0`) to the state `x` and the covariance `P`, weighted per
-/// lane by `apply` (1.0: update, 0.0: leave unchanged; exact 0/1 weights make the arithmetic
-/// equal to a branch while vectorising across lanes).
+/// (`ib` may equal `ia` with `hb = 0`) to the state `x` and the symmetric covariance `P`,
+/// weighted per lane by `apply` (1.0: update, 0.0: leave unchanged; exact 0/1 weights make
+/// the arithmetic equal to a branch while all lanes run the same instructions).
 ///
-/// Only the upper triangle of `P` (`p[r][c]` with r ≤ c) is read or written: P is symmetric
-/// by construction, and half the memory traffic is saved.
+/// P is stored in full and kept exactly symmetric: each unordered pair is computed once and
+/// written to both places, so `P hᵀ` reads rows `ia` and `ib`.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn scalar_update<const L: usize, const M: usize>(
-    x: &mut [[f64; L]; M],
-    p: &mut [[[f64; L]; M]; M],
+fn scalar_update<V: Lanes8, const M: usize>(
+    x: &mut [V; M],
+    p: &mut [[V; M]; M],
     ia: usize,
     ha: f64,
     ib: usize,
     hb: f64,
-    z: &[f64; L],
-    r: &[f64; L],
-    apply: &[f64; L],
+    z: V,
+    r: V,
+    apply: V,
 ) {
-    // v = P hᵀ, reading P(row, c) from the upper triangle.
-    let upper = |p: &[[[f64; L]; M]; M], row: usize, col: usize| if row <= col { p[row][col] } else { p[col][row] };
-    let mut v = [[0.0f64; L]; M];
+    let (ha, hb) = (V::splat(ha), V::splat(hb));
+    // v = P hᵀ = ha·P[ia, :] + hb·P[ib, :] (P symmetric).
+    let mut v = [V::splat(0.0); M];
     for row in 0..M {
-        let (pa, pb) = (upper(p, row, ia), upper(p, row, ib));
-        for l in 0..L {
-            v[row][l] = ha * pa[l] + hb * pb[l];
-        }
+        v[row] = ha.mul(p[ia][row]).add(hb.mul(p[ib][row]));
     }
     // g = apply / S, so the gain K = v·g is zero where the row is not applied.
-    let mut g = [0.0; L];
-    let mut g_nu = [0.0; L];
-    for l in 0..L {
-        let s = ha * v[ia][l] + hb * v[ib][l] + r[l];
-        g[l] = apply[l] / s;
-        g_nu[l] = g[l] * (z[l] - (ha * x[ia][l] + hb * x[ib][l]));
-    }
-    // x⁺ = x + K ν; w = K = v·g.
-    let mut w = [[0.0f64; L]; M];
+    let s = ha.mul(v[ia]).add(hb.mul(v[ib])).add(r);
+    let g = apply.div(s);
+    let g_nu = g.mul(z.sub(ha.mul(x[ia]).add(hb.mul(x[ib]))));
+    // x⁺ = x + K ν, with K = w = v·g; P⁺ = P − v wᵀ (upper triangle, mirrored).
+    let mut w = [V::splat(0.0); M];
     for row in 0..M {
-        for l in 0..L {
-            x[row][l] += v[row][l] * g_nu[l];
-            w[row][l] = v[row][l] * g[l];
-        }
+        x[row] = x[row].add(v[row].mul(g_nu));
+        w[row] = v[row].mul(g);
     }
-    // P⁺ = P − v wᵀ on the upper triangle.
     for row in 0..M {
         for col in row..M {
-            for l in 0..L {
-                p[row][col][l] -= v[row][l] * w[col][l];
-            }
+            let value = p[row][col].sub(v[row].mul(w[col]));
+            p[row][col] = value;
+            p[col][row] = value;
         }
     }
 }
 
-/// Run the Markovian filter (any number of segments up to [`MARKOVIAN_MAX_SEGMENTS`]).
+/// Run the Markovian filter (any number of segments up to [`MARKOVIAN_MAX_SEGMENTS`]) in
+/// eight lanes of type `V`; `L` ≤ 8 parameter vectors are padded to eight by repeating the
+/// last, and the first `L` lanes returned.
 #[inline(always)]
-pub fn markovian<const L: usize>(
+pub fn markovian<V: Lanes8, const L: usize>(
     data: &PreparedInputs,
     lanes: &MarkovianLanes<L>,
     unreliable: Unreliable,
     run: Run,
     trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
-    match data.segments {
-        1 => markovian_fixed::<L, 2>(data, lanes, unreliable, run, trace),
-        2 => markovian_fixed::<L, 4>(data, lanes, unreliable, run, trace),
-        3 => markovian_fixed::<L, 6>(data, lanes, unreliable, run, trace),
-        4 => markovian_fixed::<L, 8>(data, lanes, unreliable, run, trace),
-        5 => markovian_fixed::<L, 10>(data, lanes, unreliable, run, trace),
-        6 => markovian_fixed::<L, 12>(data, lanes, unreliable, run, trace),
-        7 => markovian_fixed::<L, 14>(data, lanes, unreliable, run, trace),
-        8 => markovian_fixed::<L, 16>(data, lanes, unreliable, run, trace),
+    assert!((1..=8).contains(&L), "the Markovian kernel runs 1..=8 lanes");
+    let widen = |x: &[f64; L]| V::from_array(std::array::from_fn(|l| x[l.min(L - 1)]));
+    let wide = WideMarkovian {
+        qg: lanes.qg.iter().map(widen).collect(),
+        qb: lanes.qb.iter().map(widen).collect(),
+        a: lanes.a.iter().map(widen).collect(),
+        r: lanes.r.iter().map(widen).collect(),
+        re: lanes.re.iter().map(widen).collect(),
+        zeta: std::array::from_fn(|l| lanes.zeta[l.min(L - 1)]),
+        p_theta: widen(&lanes.p_theta),
+        p_b: widen(&lanes.p_b),
+    };
+    let s = match data.segments {
+        1 => markovian_fixed::<V, 2>(data, &wide, unreliable, run, trace),
+        2 => markovian_fixed::<V, 4>(data, &wide, unreliable, run, trace),
+        3 => markovian_fixed::<V, 6>(data, &wide, unreliable, run, trace),
+        4 => markovian_fixed::<V, 8>(data, &wide, unreliable, run, trace),
+        5 => markovian_fixed::<V, 10>(data, &wide, unreliable, run, trace),
+        6 => markovian_fixed::<V, 12>(data, &wide, unreliable, run, trace),
+        7 => markovian_fixed::<V, 14>(data, &wide, unreliable, run, trace),
+        8 => markovian_fixed::<V, 16>(data, &wide, unreliable, run, trace),
         n => panic!(
             "the Markovian filter supports 1..={MARKOVIAN_MAX_SEGMENTS} segments, not {n} (checked with the parameters)"
         ),
+    };
+    let narrow = |x: &[f64; 8]| -> [f64; L] { std::array::from_fn(|l| x[l]) };
+    LaneScores {
+        sum_sq: s.sum_sq.iter().map(narrow).collect(),
+        sum_abs: s.sum_abs.iter().map(narrow).collect(),
+        accel_used: s.accel_used.iter().map(narrow).collect(),
+        any_used: narrow(&s.any_used),
+        scored: s.scored,
     }
+}
+
+/// Markovian parameters widened to eight lanes of `V`.
+struct WideMarkovian<V> {
+    qg: Vec<V>,
+    qb: Vec<V>,
+    a: Vec<V>,
+    r: Vec<V>,
+    re: Vec<V>,
+    zeta: [f64; 8],
+    p_theta: V,
+    p_b: V,
 }
 
 /// The Markovian filter with state dimension `M` = 2 × segments known at compile time, so
 /// that x and P live in fixed arrays.
 #[inline(always)]
-fn markovian_fixed<const L: usize, const M: usize>(
+fn markovian_fixed<V: Lanes8, const M: usize>(
     data: &PreparedInputs,
-    lanes: &MarkovianLanes<L>,
+    lanes: &WideMarkovian<V>,
     unreliable: Unreliable,
     run: Run,
     mut trace: Option<&mut TraceBuffer>,
-) -> LaneScores<L> {
+) -> LaneScores<8> {
     let n = M / 2;
     assert_eq!(data.segments, n);
     let nj = data.joints;
     let t = data.dt;
     let c = data.gyro_offsets(run.init);
     let zero_mode = unreliable == Unreliable::Zero;
-    let mut x = [[0.0f64; L]; M];
-    let mut p = [[[0.0f64; L]; M]; M];
+    let zero = V::splat(0.0);
+    let ones = V::splat(1.0);
+    let mut x = [zero; M];
+    let mut p = [[zero; M]; M];
     for i in 0..n {
         p[2 * i][2 * i] = lanes.p_theta;
         p[2 * i + 1][2 * i + 1] = lanes.p_b;
     }
     // 1.0 where the most reliable IMU's row is in this step's update.
-    let mut mask_theta = [0.0f64; L];
-    let mut acc = vec![SegmentAcc::<L>::ZERO; n];
-    let mut any_used = [0.0f64; L];
+    let mut mask_theta = [0.0f64; 8];
+    let mut sq = vec![zero; n];
+    let mut ab = vec![zero; n];
+    let mut used = vec![zero; n];
+    let mut any_used = zero;
     if let Some(tr) = trace.as_deref_mut() {
         tr.estimate_deg = vec![Vec::with_capacity(run.end - run.init); n];
         tr.accel_mask = Vec::with_capacity(run.end - run.init);
@@ -431,8 +460,7 @@ fn markovian_fixed<const L: usize, const M: usize>(
     let joint_offsets: Vec<f64> = data.joint_links.iter().map(|&(pr, di, s)| s * (c[pr] - c[di])).collect();
     assert!(lanes.a.len() == n && lanes.qg.len() == n && lanes.qb.len() == n && lanes.r.len() == n);
     assert!(lanes.re.len() == nj && data.joint_links.len() == nj && run.end * n <= data.d.len());
-    let ones = [1.0; L];
-    let none = [0.0; L];
+    let (tv, t2) = (V::splat(t), V::splat(t * t));
 
     for k in run.init..run.end {
         let row = k * n;
@@ -440,76 +468,79 @@ fn markovian_fixed<const L: usize, const M: usize>(
         if k > run.init {
             // Prediction. x: Δθ += T Δb, Δb *= a.
             for i in 0..n {
-                for l in 0..L {
-                    x[2 * i][l] += t * x[2 * i + 1][l];
-                    x[2 * i + 1][l] *= lanes.a[i][l];
-                }
+                x[2 * i] = x[2 * i].add(tv.mul(x[2 * i + 1]));
+                x[2 * i + 1] = x[2 * i + 1].mul(lanes.a[i]);
             }
-            // P = F P Fᵀ + T Q with block-diagonal F; for blocks i ≤ j (upper triangle only):
+            // P = F P Fᵀ + T Q with block-diagonal F; for blocks i ≤ j:
             // θθ' = θθ + T(bθ + θb) + T² bb, θb' = a_j(θb + T bb), bθ' = a_i(bθ + T bb),
-            // bb' = a_i a_j bb. In a diagonal block bθ is θb (P is symmetric).
+            // bb' = a_i a_j bb; written to the upper triangle and mirrored. In a diagonal
+            // block bθ is θb (P is symmetric), so θb' is kept for both.
             for i in 0..n {
                 let (ti, bi) = (2 * i, 2 * i + 1);
                 for j in i..n {
                     let (tj, bj) = (2 * j, 2 * j + 1);
-                    let (tt, tb, bb) = (p[ti][tj], p[ti][bj], p[bi][bj]);
-                    let bt = if i == j { tb } else { p[bi][tj] };
-                    let (ai, aj) = (&lanes.a[i], &lanes.a[j]);
-                    let mut ntt = [0.0; L];
-                    let mut ntb = [0.0; L];
-                    let mut nbt = [0.0; L];
-                    let mut nbb = [0.0; L];
-                    for l in 0..L {
-                        ntt[l] = tt[l] + t * (bt[l] + tb[l]) + t * t * bb[l];
-                        ntb[l] = aj[l] * (tb[l] + t * bb[l]);
-                        nbt[l] = ai[l] * (bt[l] + t * bb[l]);
-                        nbb[l] = ai[l] * aj[l] * bb[l];
-                    }
+                    let (tt, tb, bt, bb) = (p[ti][tj], p[ti][bj], p[bi][tj], p[bi][bj]);
+                    let (ai, aj) = (lanes.a[i], lanes.a[j]);
+                    let mut ntt = tt.add(tv.mul(bt.add(tb))).add(t2.mul(bb));
+                    let ntb = aj.mul(tb.add(tv.mul(bb)));
+                    let mut nbt = ai.mul(bt.add(tv.mul(bb)));
+                    let mut nbb = ai.mul(aj).mul(bb);
                     if i == j {
-                        for l in 0..L {
-                            ntt[l] += lanes.qg[i][l];
-                            nbb[l] += lanes.qb[i][l];
-                        }
-                    } else {
-                        p[bi][tj] = nbt;
+                        ntt = ntt.add(lanes.qg[i]);
+                        nbb = nbb.add(lanes.qb[i]);
+                        nbt = ntb;
                     }
                     p[ti][tj] = ntt;
+                    p[tj][ti] = ntt;
                     p[ti][bj] = ntb;
+                    p[bj][ti] = ntb;
+                    p[bi][tj] = nbt;
+                    p[tj][bi] = nbt;
                     p[bi][bj] = nbb;
+                    p[bj][bi] = nbb;
                 }
             }
             // Joint rows, always: ze = je − s(c_p − c_d), h = s(e_p − e_d) on the Δθ states.
             for (j, &(pr, di, s)) in data.joint_links.iter().enumerate() {
-                let z = [data.je[k * nj + j] - joint_offsets[j]; L];
-                scalar_update(&mut x, &mut p, 2 * pr, s, 2 * di, -s, &z, &lanes.re[j], &ones);
+                let z = V::splat(data.je[k * nj + j] - joint_offsets[j]);
+                scalar_update(&mut x, &mut p, 2 * pr, s, 2 * di, -s, z, lanes.re[j], ones);
             }
             // The most reliable IMU's row when ρ_min ≤ ζ (or with z = 0 in the literal variant).
             let z_theta = data.d[row + theta] - c[theta];
-            let mut z = [0.0; L];
-            for l in 0..L {
+            for l in 0..8 {
                 mask_theta[l] = if data.rho_min[k] <= lanes.zeta[l] { 1.0 } else { 0.0 };
-                z[l] = mask_theta[l] * z_theta;
             }
-            let apply = if zero_mode { &ones } else { &mask_theta };
-            scalar_update(&mut x, &mut p, 2 * theta, 1.0, 2 * theta, 0.0, &z, &lanes.r[theta], apply);
+            let mask = V::from_array(mask_theta);
+            let z = mask.mul(V::splat(z_theta));
+            let apply = if zero_mode { ones } else { mask };
+            scalar_update(&mut x, &mut p, 2 * theta, 1.0, 2 * theta, 0.0, z, lanes.r[theta], apply);
         } else {
-            mask_theta = none;
+            mask_theta = [0.0; 8];
         }
         if k >= run.score_start {
+            let mask = V::from_array(mask_theta);
             for i in 0..n {
-                let used = if i == theta { &mask_theta } else { &none };
-                acc[i].add(data.e[row + i] + c[i], &x[2 * i], used);
+                let err = V::splat(data.e[row + i] + c[i]).add(x[2 * i]);
+                sq[i] = sq[i].add(err.mul(err));
+                ab[i] = ab[i].add(err.abs());
+                if i == theta {
+                    used[i] = used[i].add(mask);
+                }
             }
-            for l in 0..L {
-                any_used[l] += mask_theta[l];
-            }
+            any_used = any_used.add(mask);
         }
         if let Some(tr) = trace.as_deref_mut() {
             for i in 0..n {
-                tr.estimate_deg[i].push(data.inputs.segments[i].integrated_deg[k] + c[i] + x[2 * i][0]);
+                tr.estimate_deg[i].push(data.inputs.segments[i].integrated_deg[k] + c[i] + x[2 * i].to_array()[0]);
             }
             tr.accel_mask.push(u32::from(mask_theta[0] == 1.0) << theta);
         }
     }
-    into_scores(&acc, any_used, run.scored_len())
+    LaneScores {
+        sum_sq: sq.iter().map(|v| v.to_array()).collect(),
+        sum_abs: ab.iter().map(|v| v.to_array()).collect(),
+        accel_used: used.iter().map(|v| v.to_array()).collect(),
+        any_used: any_used.to_array(),
+        scored: run.scored_len(),
+    }
 }

@@ -10,6 +10,7 @@ pub mod dense;
 pub mod kernels;
 pub mod params;
 pub mod prepared;
+pub mod simd;
 
 use std::sync::OnceLock;
 
@@ -248,8 +249,10 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
     }
 }
 
+/// Run a batch; `V` is the eight-lane vector type of the instruction set in use (the Local,
+/// Matricial and complementary kernels vectorise on their own and ignore it).
 #[inline(always)]
-fn run_kernel<const L: usize>(
+fn run_kernel<const L: usize, V: simd::Lanes8>(
     data: &PreparedInputs,
     lanes: &BatchLanes<L>,
     conv: &Conventions,
@@ -261,7 +264,7 @@ fn run_kernel<const L: usize>(
             kernels::gated::<L, false>(data, lanes, conv.unreliable, run, trace)
         }
         BatchLanes::Gated { joint: true, lanes } => kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace),
-        BatchLanes::Markovian(lanes) => kernels::markovian::<L>(data, lanes, conv.unreliable, run, trace),
+        BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
     }
 }
@@ -313,7 +316,7 @@ fn run_avx512<const L: usize>(
     run: Run,
     trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
-    run_kernel(data, lanes, conv, run, trace)
+    run_kernel::<L, simd::Avx512x8>(data, lanes, conv, run, trace)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -325,7 +328,7 @@ fn run_avx2<const L: usize>(
     run: Run,
     trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
-    run_kernel(data, lanes, conv, run, trace)
+    run_kernel::<L, simd::Avx2x8>(data, lanes, conv, run, trace)
 }
 
 fn run_with_isa<const L: usize>(
@@ -342,12 +345,11 @@ fn run_with_isa<const L: usize>(
         Isa::Avx512 => unsafe { run_avx512(data, lanes, conv, run, trace) },
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe { run_avx2(data, lanes, conv, run, trace) },
-        _ => run_kernel(data, lanes, conv, run, trace),
+        _ => run_kernel::<L, simd::Portable8>(data, lanes, conv, run, trace),
     }
 }
 
-/// Single runs (validation, traces) are few and take the portable path; batches of GA
-/// candidates take the widest instruction set.
+/// Runs on the widest instruction set the CPU has (results do not depend on it).
 fn run_lanes<const L: usize>(
     data: &PreparedInputs,
     params: &[&FilterParams],
@@ -356,11 +358,7 @@ fn run_lanes<const L: usize>(
     trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
     let lanes = build_lanes::<L>(data, params, conv);
-    if L == 1 {
-        run_kernel(data, &lanes, conv, run, trace)
-    } else {
-        run_with_isa(isa(), data, &lanes, conv, run, trace)
-    }
+    run_with_isa(isa(), data, &lanes, conv, run, trace)
 }
 
 /// [`evaluate_many`] on a chosen instruction set (for tests and benchmarks); `None` when the
