@@ -2,6 +2,8 @@
 //! recordings under ../shared.
 #![allow(dead_code)]
 
+pub mod real;
+
 use optimizer::inputs::{FilterInputs, InputConfig, JointInputs, SegmentInputs, integrate_trapezoidal};
 use optimizer::numeric::SeededRng;
 
