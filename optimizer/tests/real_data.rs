@@ -553,8 +553,8 @@ fn gaitmap_per_stride_runs() {
     // The data README's design: every straight stride on its own, started cold at its first
     // mid-stance. The gyro angle then drifts for one stride only, which makes gyro-only a much
     // stronger baseline than over a bout. The statistic is the median stride RMSE (as the
-    // README reports it); the pooled RMSE is printed too, and it does not favour the Local
-    // filter on the right foot — see the diagnosis below.
+    // README reports it). The pooled RMSE is printed too: with the argued σ²a it favours
+    // gyro-only on both feet, for the reason diagnosed (and checked) below.
     let Some((walk, feet)) = gaitmap_feet("gaitmap_per_stride_runs") else { return };
     let model = LocalModel { local: FOOT_MODEL, dt: 1.0 / walk.imu_rate_hz };
     println!("gaitmap-walk: per-stride runs, median over straight strides of the stride RMSE (deg)");
