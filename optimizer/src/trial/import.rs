@@ -970,3 +970,101 @@ fn parse_columns(file: &str, cols: &BTreeMap<String, Vec<Value>>, problems: &mut
         ignored: BTreeSet::new(),
     })
 }
+
+/// Read a trial directory into one JSON document ([`TrialDocument`]) without checking the
+/// data: tables become columns of cells (numbers where a cell parses as one, text otherwise,
+/// so import reports them exactly as it would for the CSV), calibrations become JSON values.
+/// Problems that prevent building the document (no manifest, unreadable files, bad CSV
+/// structure) are returned.
+pub fn document_from_dir(dir: &Path) -> Result<TrialDocument, InvalidTrial> {
+    let mut problems = Problems::new();
+    let Some(manifest_name) = MANIFEST_FILE_NAMES.iter().find(|n| dir.join(n).is_file()) else {
+        problems.file(
+            &dir.display().to_string(),
+            format!("expected a manifest named {}", MANIFEST_FILE_NAMES.join(" or ")),
+        );
+        return Err(InvalidTrial { problems: problems.into_vec() });
+    };
+    let text = std::fs::read_to_string(dir.join(manifest_name)).map_err(|e| {
+        let mut p = Problems::new();
+        p.file(manifest_name, format!("cannot read the manifest: {e}"));
+        InvalidTrial { problems: p.into_vec() }
+    })?;
+    let manifest = parse_manifest_text(manifest_name, &text)?;
+    let lookup = DirectoryFiles::new(dir);
+    let mut tables = BTreeMap::new();
+    let mut calibrations = BTreeMap::new();
+    let str_at = |v: &Value, path: &[&str]| -> Option<String> {
+        let mut cur = v;
+        for p in path {
+            cur = cur.get(p)?;
+        }
+        cur.as_str().map(str::to_string)
+    };
+    let table_files: Vec<String> =
+        [&["imu", "file"][..], &["reference", "file"], &["joints", "file"], &["truth", "file"]]
+            .iter()
+            .filter_map(|p| str_at(&manifest, p))
+            .collect();
+    for file in table_files {
+        if tables.contains_key(&file) {
+            continue;
+        }
+        match lookup.get(&file) {
+            Ok(FileContent::Bytes(bytes)) => {
+                let mut reader = csv::ReaderBuilder::new().flexible(true).trim(csv::Trim::All).from_reader(&bytes[..]);
+                let headers: Vec<String> = match reader.headers() {
+                    Ok(h) => h.iter().map(str::to_string).collect(),
+                    Err(e) => {
+                        problems.file(&file, format!("cannot read the CSV header: {e}"));
+                        continue;
+                    }
+                };
+                let mut cols: BTreeMap<String, Vec<Value>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
+                for (i, rec) in reader.records().enumerate() {
+                    match rec {
+                        Ok(r) if r.len() == headers.len() => {
+                            for (h, cell) in headers.iter().zip(r.iter()) {
+                                let v = cell
+                                    .parse::<f64>()
+                                    .ok()
+                                    .filter(|x| x.is_finite())
+                                    .and_then(serde_json::Number::from_f64)
+                                    .map(Value::Number)
+                                    .unwrap_or_else(|| Value::String(cell.to_string()));
+                                cols.get_mut(h).expect("header column").push(v);
+                            }
+                        }
+                        Ok(r) => problems.row(
+                            &file,
+                            i + 2,
+                            format!("expected {} fields (as in the header), found {}", headers.len(), r.len()),
+                        ),
+                        Err(e) => problems.row(&file, i + 2, format!("cannot read the row: {e}")),
+                    }
+                }
+                tables.insert(file, cols);
+            }
+            Ok(_) => {}
+            Err(msg) => problems.file(&file, msg),
+        }
+    }
+    if let Some(list) = manifest.get("calibrations").and_then(Value::as_array) {
+        for path in list.iter().filter_map(Value::as_str) {
+            match lookup.get(path) {
+                Ok(FileContent::Bytes(bytes)) => match serde_json::from_slice::<Value>(&bytes) {
+                    Ok(v) => {
+                        calibrations.insert(path.to_string(), v);
+                    }
+                    Err(e) => problems.file(path, format!("not valid JSON: {e}")),
+                },
+                Ok(_) => {}
+                Err(msg) => problems.file(path, msg),
+            }
+        }
+    }
+    if !problems.is_empty() {
+        return Err(InvalidTrial { problems: problems.into_vec() });
+    }
+    Ok(TrialDocument { manifest, tables, calibrations })
+}

@@ -95,10 +95,13 @@ impl Problems {
         self.push(Location { file: file.into(), column: Some(column.into()), ..Default::default() }, message);
     }
 
-    /// A problem in a row (1-based, header = row 1) of a column; repeats are folded.
+    /// A problem in a row (1-based, header = row 1) of a column; repeats are folded. Messages
+    /// that differ only in what was found (`expected a number, found "x"` / `… "y"`) fold
+    /// together, keeping the first message.
     pub fn cell(&mut self, file: &str, column: &str, row: usize, message: impl Into<String>) {
         let message = message.into();
-        let key = (file.to_string(), column.to_string(), message.clone());
+        let kind = message.split(", found").next().unwrap_or(&message).to_string();
+        let key = (file.to_string(), column.to_string(), kind);
         if let Some(&i) = self.row_index.get(&key) {
             let loc = &mut self.items[i].location;
             if loc.rows.len() < LISTED_ROWS {
