@@ -86,10 +86,10 @@ impl Protocol {
                 format!("expected a finite number ≥ 0, found {}", self.start_spacing_s),
             ));
         }
-        if let Some(w) = self.window_s {
-            if !(w.is_finite() && w > 0.0) {
-                out.push(("protocol.window_s".into(), format!("expected a positive number, found {w}")));
-            }
+        if let Some(w) = self.window_s
+            && !(w.is_finite() && w > 0.0)
+        {
+            out.push(("protocol.window_s".into(), format!("expected a positive number, found {w}")));
         }
         if !(self.min_window_s.is_finite() && self.min_window_s > 0.0) {
             out.push((

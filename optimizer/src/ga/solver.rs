@@ -85,10 +85,10 @@ impl GaConfig {
         if !(0.0..=1.0).contains(&self.crossover_probability) {
             bad("crossover_probability", format!("expected a probability, found {}", self.crossover_probability));
         }
-        if let Some(p) = self.mutation_probability {
-            if !(0.0..=1.0).contains(&p) {
-                bad("mutation_probability", format!("expected a probability, found {p}"));
-            }
+        if let Some(p) = self.mutation_probability
+            && !(0.0..=1.0).contains(&p)
+        {
+            bad("mutation_probability", format!("expected a probability, found {p}"));
         }
         for (f, v) in [("crossover_eta", self.crossover_eta), ("mutation_eta", self.mutation_eta)] {
             if !(v.is_finite() && v >= 0.0) {
@@ -101,10 +101,10 @@ impl GaConfig {
                 format!("expected fewer elites than the population ({}), found {}", self.population, self.elites),
             );
         }
-        if let Some(t) = self.time_limit_s {
-            if !(t.is_finite() && t > 0.0) {
-                bad("time_limit_s", format!("expected a positive number, found {t}"));
-            }
+        if let Some(t) = self.time_limit_s
+            && !(t.is_finite() && t > 0.0)
+        {
+            bad("time_limit_s", format!("expected a positive number, found {t}"));
         }
         out
     }

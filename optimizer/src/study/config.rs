@@ -131,10 +131,10 @@ impl StudyConfig {
         if !(c.p0.p_b.is_finite() && c.p0.p_b > 0.0) {
             push("conventions.p0.p_b", format!("expected a positive number, found {}", c.p0.p_b));
         }
-        if let crate::inputs::InitialAngle::MeanOver { samples } = c.initial_angle {
-            if samples == 0 {
-                push("conventions.initial_angle.samples", "expected at least 1 sample".into());
-            }
+        if let crate::inputs::InitialAngle::MeanOver { samples } = c.initial_angle
+            && samples == 0
+        {
+            push("conventions.initial_angle.samples", "expected at least 1 sample".into());
         }
         for f in &self.statistics.filters {
             if !self.filters.contains(f) {

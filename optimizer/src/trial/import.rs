@@ -201,10 +201,10 @@ fn parse_manifest(file: &str, value: Value, problems: &mut Problems) -> Option<M
             problems.field(file, key, format!("unknown field; expected one of {}", KNOWN[..9].join(", ")));
         }
     }
-    if let Some(v) = map.get("format_version") {
-        if v.as_u64() != Some(u64::from(MANIFEST_FORMAT_VERSION)) {
-            problems.field(file, "format_version", format!("expected {MANIFEST_FORMAT_VERSION}, found {v}"));
-        }
+    if let Some(v) = map.get("format_version")
+        && v.as_u64() != Some(u64::from(MANIFEST_FORMAT_VERSION))
+    {
+        problems.field(file, "format_version", format!("expected {MANIFEST_FORMAT_VERSION}, found {v}"));
     }
     // Deserialize each section on its own, so that one bad section does not hide the others.
     fn section<T: serde::de::DeserializeOwned>(
