@@ -1,7 +1,8 @@
 //! The filters against independent checks: the dense textbook reference, the Matricial =
-#![allow(clippy::needless_range_loop)]
 //! Local equivalence, the DARE, the Markovian coupling, covariance health, and bit-identical
 //! batching across lanes and instruction sets.
+
+#![allow(clippy::needless_range_loop)]
 
 mod common;
 
