@@ -2,6 +2,8 @@
 //! Local equivalence, the DARE, the Markovian coupling, covariance health, and bit-identical
 //! batching across lanes and instruction sets.
 
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 
 use nalgebra::{DMatrix, DVector};
