@@ -104,7 +104,8 @@ impl RunControl {
 
 /// How computing a job ended.
 enum Computed {
-    Result(Box<StudyResult>, Vec<ParameterRow>),
+    /// The StudyResult as JSON, and the parameter rows.
+    Result(String, Vec<ParameterRow>),
     Stopped,
     Failed(String),
 }
@@ -215,6 +216,12 @@ impl JobRunner {
             control.stop(StopCause::Shutdown);
         }
         self.running.lock().expect("the running-jobs lock is never poisoned").insert(study_id, control.clone());
+        // A cancel asked for while no worker held the lease (its worker had died).
+        if let Ok(Some(s)) = self.store.get_study(study_id).await
+            && s.cancel_requested
+        {
+            control.stop(StopCause::UserCancel);
+        }
         self.publish(study_id, None).await;
 
         // The heartbeat renews the lease and relays cancel requests made through any process.
@@ -256,21 +263,9 @@ impl JobRunner {
         let now = now_ms();
         let worker = self.worker_id.as_str();
         let recorded = match computed {
-            Computed::Result(result, parameter_sets) => match serde_json::to_string(&*result) {
-                Ok(result_json) => {
-                    self.store.end_job(worker, study_id, JobEnd::Completed { result_json, parameter_sets }, now).await
-                }
-                Err(e) => {
-                    self.store
-                        .end_job(
-                            worker,
-                            study_id,
-                            JobEnd::Failed { error: format!("serialising the result: {e}") },
-                            now,
-                        )
-                        .await
-                }
-            },
+            Computed::Result(result_json, parameter_sets) => {
+                self.store.end_job(worker, study_id, JobEnd::Completed { result_json, parameter_sets }, now).await
+            }
             Computed::Failed(error) => {
                 tracing::error!(study_id, %error, "study failed");
                 self.store.end_job(worker, study_id, JobEnd::Failed { error: error.clone() }, now).await
@@ -385,19 +380,21 @@ impl JobRunner {
             return Computed::Stopped;
         }
         let pool = Arc::clone(&self.pool);
+        let trial_ids = job.trial_ids.clone();
+        // Validation, Table 1, statistics and the result's serialisation: CPU work.
         let assembled = tokio::task::spawn_blocking(move || {
             pool.install(|| {
                 let result = study.assemble(done);
-                (study, result)
+                let rows = parameter_rows(&study, &result, &trial_ids);
+                serde_json::to_string(&result).map(|json| (json, rows))
             })
         })
         .await;
-        let (study, result) = match assembled {
-            Ok(r) => r,
-            Err(e) => return Computed::Failed(format!("assembling the result panicked: {e}")),
-        };
-        let parameter_sets = parameter_rows(&study, &result, &job.trial_ids);
-        Computed::Result(Box::new(result), parameter_sets)
+        match assembled {
+            Ok(Ok((json, rows))) => Computed::Result(json, rows),
+            Ok(Err(e)) => Computed::Failed(format!("serialising the result: {e}")),
+            Err(e) => Computed::Failed(format!("assembling the result panicked: {e}")),
+        }
     }
 }
 

@@ -146,10 +146,10 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
     let store = SqliteStore::connect(&config.database_url).await?;
     store.migrate().await?;
     let store: Arc<dyn Store> = Arc::new(store);
-    if config.load_bundled {
-        if let Some(t) = crate::bundled::load_once(store.as_ref()).await? {
-            tracing::info!(trial_id = t.id, name = %t.name, "bundled trial loaded");
-        }
+    if config.load_bundled
+        && let Some(t) = crate::bundled::load_once(store.as_ref()).await?
+    {
+        tracing::info!(trial_id = t.id, name = %t.name, "bundled trial loaded");
     }
     let events = EventHub::default();
     let jobs = Arc::new(

@@ -5,6 +5,7 @@
 mod common;
 
 use common::*;
+use optimizer::filters::FilterKind;
 use serde_json::{Value, json};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -173,13 +174,7 @@ async fn a_study_interrupted_by_shutdown_resumes_with_the_same_numbers() {
     assert!(done_before < total, "the study finished before it could be interrupted");
     assert!(once >= done_before, "runs done before the stop were computed again: {runs:?}");
     let (_, result) = app.get_json(&format!("/api/studies/{id}/result")).await;
-    let mut expected_config = optimizer::study::StudyConfig::default();
-    expected_config.filters =
-        vec![optimizer::filters::FilterKind::Markovian, optimizer::filters::FilterKind::Matricial];
-    expected_config.calibrations = vec!["cal2".into(), "cal4".into()];
-    expected_config.ga.population = 16;
-    expected_config.ga.generations = 8;
-    expected_config.seed = 9;
+    let expected_config = config_for(&[FilterKind::Markovian, FilterKind::Matricial], &["cal2", "cal4"], 16, 8, 9);
     assert_eq!(result, cli_result(expected_config));
     app.shutdown().await;
 }

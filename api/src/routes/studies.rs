@@ -332,10 +332,10 @@ impl EventStream {
                 continue;
             }
             // Events from the database and the channel can interleave: never go backwards.
-            if let Some(last) = &self.last {
-                if last.state.is_terminal() || event.progress.generations_done < last.progress.generations_done {
-                    continue;
-                }
+            if let Some(last) = &self.last
+                && (last.state.is_terminal() || event.progress.generations_done < last.progress.generations_done)
+            {
+                continue;
             }
             self.finished = event.state.is_terminal();
             self.last = Some(event.clone());

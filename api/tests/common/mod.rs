@@ -10,7 +10,8 @@ use std::time::Duration;
 use api::ServerConfig;
 use api::jobs::JobTiming;
 use futures::StreamExt;
-use optimizer::ga::Cancellation;
+use optimizer::filters::FilterKind;
+use optimizer::ga::{Cancellation, GaConfig};
 use optimizer::study::{Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 use serde_json::Value;
@@ -201,6 +202,24 @@ pub fn cli_result(config: StudyConfig) -> Value {
     serde_json::to_value(result).unwrap()
 }
 
+/// The configuration `kftune tune --filters … --calibrations … --population … --generations …
+/// --seed …` resolves to.
+pub fn config_for(
+    filters: &[FilterKind],
+    calibrations: &[&str],
+    population: usize,
+    generations: usize,
+    seed: u64,
+) -> StudyConfig {
+    StudyConfig {
+        filters: filters.to_vec(),
+        calibrations: calibrations.iter().map(|c| c.to_string()).collect(),
+        seed,
+        ga: GaConfig { population, generations, ..GaConfig::default() },
+        ..StudyConfig::default()
+    }
+}
+
 /// The small study the tests run: its request body and the configuration it resolves to.
 pub fn small_study(trial: i64, seed: u64) -> (Value, StudyConfig) {
     let body = serde_json::json!({
@@ -211,11 +230,6 @@ pub fn small_study(trial: i64, seed: u64) -> (Value, StudyConfig) {
         "generations": 4,
         "seed": seed,
     });
-    let mut config = StudyConfig::default();
-    config.filters = vec![optimizer::filters::FilterKind::Local, optimizer::filters::FilterKind::Markovian];
-    config.calibrations = vec!["cal1".into(), "cal3".into()];
-    config.ga.population = 12;
-    config.ga.generations = 4;
-    config.seed = seed;
+    let config = config_for(&[FilterKind::Local, FilterKind::Markovian], &["cal1", "cal3"], 12, 4, seed);
     (body, config)
 }
