@@ -1,12 +1,11 @@
--- Studies: configuration, state and progress; the whole StudyResult once completed.
+-- Studies: configuration, state, totals; the whole StudyResult once completed. Progress
+-- (runs and generations done) is read from ga_runs, so a per-generation save touches one row.
 CREATE TABLE studies (
     id                INTEGER PRIMARY KEY AUTOINCREMENT,
     config            TEXT    NOT NULL,     -- JSON of optimizer::study::StudyConfig
     state             TEXT    NOT NULL CHECK (state IN ('queued', 'running', 'completed', 'failed', 'cancelled')),
     cancel_requested  INTEGER NOT NULL DEFAULT 0,
-    ga_runs_done      INTEGER NOT NULL DEFAULT 0,
     ga_runs_total     INTEGER NOT NULL,
-    generations_done  INTEGER NOT NULL DEFAULT 0,
     generations_total INTEGER NOT NULL,
     error             TEXT,
     created_at        INTEGER NOT NULL,

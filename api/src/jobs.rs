@@ -272,15 +272,13 @@ impl JobRunner {
             }
             Computed::Stopped => match control.cause() {
                 StopCause::UserCancel => self.store.end_job(worker, study_id, JobEnd::Cancelled, now).await,
-                StopCause::Shutdown => {
-                    self.store.release_job(worker, study_id, now).await.map(|()| Fenced::Written(()))
-                }
+                StopCause::Shutdown => self.store.release_job(worker, study_id, now).await.map(|()| Fenced::Written),
                 // Another worker owns the study now; Failure was recorded as Failed above.
                 StopCause::LeaseLost | StopCause::Failure | StopCause::None => Ok(Fenced::LeaseLost),
             },
         };
         match recorded {
-            Ok(Fenced::Written(())) => {}
+            Ok(Fenced::Written) => {}
             Ok(Fenced::LeaseLost) => tracing::warn!(study_id, "the study's lease was lost; its new owner finishes it"),
             Err(e) => tracing::error!(study_id, error = %e, "recording the study's end failed"),
         }
@@ -329,6 +327,10 @@ impl JobRunner {
         if !matches {
             return Computed::Failed("the stored GA runs do not match the study's plan".into());
         }
+        let progress = Arc::new(ProgressTracker {
+            generations_per_run: study.config.ga.generations as i64,
+            runs: Mutex::new(stored.iter().map(|r| (r.generation.unwrap_or(0), r.status == RunStatus::Done)).collect()),
+        });
         let mut done: Vec<GaRunResult> = Vec::new();
         let mut todo: Vec<(GaRunSpec, Option<GaState>)> = Vec::new();
         for (record, spec) in stored.into_iter().zip(plan) {
@@ -358,8 +360,18 @@ impl JobRunner {
             let worker = self.worker_id.clone();
             let control = control.clone();
             let handle = tokio::runtime::Handle::current();
+            let progress = Arc::clone(&progress);
             tokio::task::spawn_blocking(move || {
-                let context = RunContext { study_id, study: &study, store: &store, events, worker, control, handle };
+                let context = RunContext {
+                    progress: &progress,
+                    study_id,
+                    study: &study,
+                    store: &store,
+                    events,
+                    worker,
+                    control,
+                    handle,
+                };
                 pool.install(|| todo.into_par_iter().map(|(spec, resume)| context.run_one(&spec, resume)).collect())
             })
             .await
@@ -420,8 +432,31 @@ fn parameter_rows(study: &Study, result: &StudyResult, trial_ids: &[i64]) -> Vec
         .collect()
 }
 
+/// The progress of the job in this process, for events: the saved generation of each GA
+/// run and which are done (the database derives the same numbers from `ga_runs`).
+struct ProgressTracker {
+    generations_per_run: i64,
+    /// Per run: (saved generation, done).
+    runs: Mutex<Vec<(i64, bool)>>,
+}
+
+impl ProgressTracker {
+    fn update(&self, run_index: usize, generation: i64, done: bool) -> Progress {
+        let mut runs = self.runs.lock().expect("the progress lock is never poisoned");
+        runs[run_index] = (generation, done);
+        let per_run = self.generations_per_run;
+        Progress {
+            ga_runs_done: runs.iter().filter(|r| r.1).count() as i64,
+            ga_runs_total: runs.len() as i64,
+            generations_done: runs.iter().map(|&(g, d)| if d { per_run } else { g.min(per_run) }).sum(),
+            generations_total: runs.len() as i64 * per_run,
+        }
+    }
+}
+
 /// What a GA run on the rayon pool needs to persist itself.
 struct RunContext<'a> {
+    progress: &'a ProgressTracker,
     study_id: i64,
     study: &'a Study,
     store: &'a Arc<dyn Store>,
@@ -440,7 +475,7 @@ impl RunContext<'_> {
         let index = spec.index as i64;
         let resumed_from = resume.as_ref().map(|s| s.generation as i64);
         match self.block_on(self.store.start_run(&self.worker, self.study_id, index, resumed_from, now_ms())) {
-            Ok(Fenced::Written(())) => {}
+            Ok(Fenced::Written) => {}
             Ok(Fenced::LeaseLost) => {
                 self.control.stop(StopCause::LeaseLost);
                 return RunOutcome::Stopped;
@@ -470,9 +505,9 @@ impl RunContext<'_> {
                 &json,
                 now_ms(),
             )) {
-                Ok(Fenced::Written(progress)) => {
+                Ok(Fenced::Written) => {
                     last_saved = Some(generation);
-                    self.progress_event(progress);
+                    self.progress_event(self.progress.update(spec.index, generation, false));
                     Control::Continue
                 }
                 Ok(Fenced::LeaseLost) => {
@@ -508,8 +543,8 @@ impl RunContext<'_> {
             Err(e) => return self.fail(format!("serialising the result of GA run {index}: {e}")),
         };
         match self.block_on(self.store.finish_run(&self.worker, self.study_id, index, &json, now_ms())) {
-            Ok(Fenced::Written(progress)) => {
-                self.progress_event(progress);
+            Ok(Fenced::Written) => {
+                self.progress_event(self.progress.update(spec.index, result.outcome_state.generation as i64, true));
                 RunOutcome::Done(Box::new(result))
             }
             Ok(Fenced::LeaseLost) => {

@@ -20,7 +20,7 @@ use tokio::sync::watch;
 
 use crate::events::EventHub;
 use crate::jobs::{JobRunner, JobTiming};
-use crate::store::{SqliteStore, Store};
+use crate::store::{SqliteStore, Store, SyncMode};
 
 /// How the service is set up.
 #[derive(Clone, Debug)]
@@ -35,6 +35,8 @@ pub struct ServerConfig {
     pub max_body_bytes: usize,
     /// Insert the bundled trial on the first start of a database.
     pub load_bundled: bool,
+    /// Commit durability of the SQLite database.
+    pub sync: SyncMode,
     pub timing: JobTiming,
 }
 
@@ -48,6 +50,7 @@ impl ServerConfig {
             token: None,
             max_body_bytes: 64 * 1024 * 1024,
             load_bundled: true,
+            sync: SyncMode::Full,
             timing: JobTiming::default(),
         }
     }
@@ -143,7 +146,7 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
     if !config.bind.ip().is_loopback() && config.token.is_none() {
         return Err(StartError::TokenRequired(config.bind));
     }
-    let store = SqliteStore::connect(&config.database_url).await?;
+    let store = SqliteStore::connect_with(&config.database_url, config.sync).await?;
     store.migrate().await?;
     let store: Arc<dyn Store> = Arc::new(store);
     if config.load_bundled

@@ -8,6 +8,7 @@ use std::time::Duration;
 use anyhow::Context;
 use api::ServerConfig;
 use api::jobs::JobTiming;
+use api::store::SyncMode;
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
@@ -33,6 +34,18 @@ pub struct ServeArgs {
     /// died is resumed by another (or the restarted) worker after this.
     #[arg(long, default_value_t = 30.0)]
     pub lease_seconds: f64,
+    /// Commit durability: `full` (an fsync per commit; a committed generation survives a
+    /// power cut) or `normal` (survives a killed process, not an OS crash; faster).
+    #[arg(long, default_value = "full", value_parser = parse_sync)]
+    pub sync: SyncMode,
+}
+
+fn parse_sync(s: &str) -> Result<SyncMode, String> {
+    match s {
+        "full" => Ok(SyncMode::Full),
+        "normal" => Ok(SyncMode::Normal),
+        _ => Err(format!("expected full or normal, found {s:?}")),
+    }
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
@@ -54,6 +67,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     config.token = args.token;
     config.max_body_bytes = args.max_body_mb.saturating_mul(1024 * 1024);
     config.load_bundled = !args.no_bundled;
+    config.sync = args.sync;
     config.timing = JobTiming::with_lease(Duration::from_secs_f64(args.lease_seconds));
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
     runtime.block_on(async {

@@ -15,7 +15,7 @@ pub mod sqlite;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-pub use sqlite::SqliteStore;
+pub use sqlite::{SqliteStore, SyncMode};
 
 /// A storage failure (the database, or a stored document that no longer parses).
 #[derive(Debug, thiserror::Error)]
@@ -235,9 +235,9 @@ pub struct ClaimedJob {
 
 /// The result of a fenced write.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Fenced<T = ()> {
-    /// Written; for progress-changing writes, the study's progress after it.
-    Written(T),
+pub enum Fenced {
+    /// Written (and committed).
+    Written,
     /// The worker's lease is gone (expired and taken, or the job finished): nothing written.
     LeaseLost,
 }
@@ -333,7 +333,7 @@ pub trait Store: Send + Sync + 'static {
         resumed_from: Option<i64>,
         now_ms: i64,
     ) -> StoreResult<Fenced>;
-    /// Save a run's GA state after a generation and update the study's progress.
+    /// Save a run's GA state after a generation (durable when this returns).
     async fn save_generation(
         &self,
         worker: &str,
@@ -342,8 +342,8 @@ pub trait Store: Send + Sync + 'static {
         generation: i64,
         ga_state_json: &str,
         now_ms: i64,
-    ) -> StoreResult<Fenced<Progress>>;
-    /// Record a run's result (status `done`) and update the study's progress.
+    ) -> StoreResult<Fenced>;
+    /// Record a run's result (status `done`).
     async fn finish_run(
         &self,
         worker: &str,
@@ -351,7 +351,7 @@ pub trait Store: Send + Sync + 'static {
         run_index: i64,
         result_json: &str,
         now_ms: i64,
-    ) -> StoreResult<Fenced<Progress>>;
+    ) -> StoreResult<Fenced>;
     /// End a job: record the outcome, remove it from the queue.
     async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced>;
     /// Give a job back (graceful shutdown): it becomes claimable at once, state `queued`.

@@ -2,8 +2,12 @@
 //! a busy timeout, and write transactions that take the write lock up front
 //! (`BEGIN IMMEDIATE`), so two writers never both read and then fail to upgrade.
 //!
-//! Durability: WAL with `synchronous = FULL`, so a committed transaction — in particular
-//! the GA state saved after each generation — survives a process kill and a power cut.
+//! Durability: WAL with `synchronous = FULL` by default, so a committed write — in
+//! particular the GA state saved after each generation — survives a process kill and a power
+//! cut. [`SyncMode::Normal`] skips the fsync per commit: still safe against a killed process
+//! (the WAL is in the OS's hands), but an OS crash or power cut may roll back the last
+//! commits (never corrupt the database). It makes per-generation saves about four times
+//! cheaper.
 
 use std::str::FromStr;
 use std::time::Duration;
@@ -22,17 +26,36 @@ pub struct SqliteStore {
 
 const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
 
+/// How hard a commit waits for the disk (SQLite's `synchronous` in WAL mode).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SyncMode {
+    /// fsync at every commit: durable against power loss.
+    #[default]
+    Full,
+    /// fsync at checkpoints only: durable against a process crash, not an OS crash.
+    Normal,
+}
+
 impl SqliteStore {
     /// Open (creating the file if missing) `url`, e.g. `sqlite://kftune.sqlite` or
     /// `sqlite::memory:`.
     pub async fn connect(url: &str) -> StoreResult<Self> {
+        Self::connect_with(url, SyncMode::Full).await
+    }
+
+    /// [`SqliteStore::connect`] with a chosen commit durability.
+    pub async fn connect_with(url: &str, sync: SyncMode) -> StoreResult<Self> {
         let in_memory = url.contains(":memory:") || url.contains("mode=memory");
         let mut options = SqliteConnectOptions::from_str(url)?
             .create_if_missing(true)
             .foreign_keys(true)
             .busy_timeout(Duration::from_secs(10));
         if !in_memory {
-            options = options.journal_mode(SqliteJournalMode::Wal).synchronous(SqliteSynchronous::Full);
+            let synchronous = match sync {
+                SyncMode::Full => SqliteSynchronous::Full,
+                SyncMode::Normal => SqliteSynchronous::Normal,
+            };
+            options = options.journal_mode(SqliteJournalMode::Wal).synchronous(synchronous);
         }
         // An in-memory database lives in its connection: keep exactly one, forever.
         let pool = if in_memory {
@@ -69,8 +92,14 @@ fn trial_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<TrialRecord> {
     })
 }
 
-const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_runs_done, s.ga_runs_total, \
-     s.generations_done, s.generations_total, s.error, s.created_at, s.updated_at, s.started_at, s.finished_at, \
+/// A study row with its progress derived from its GA runs (a done run counts its whole
+/// generation budget, as `Study::run_all` reports it).
+const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_runs_total, s.generations_total, \
+     s.error, s.created_at, s.updated_at, s.started_at, s.finished_at, \
+     (SELECT count(*) FROM ga_runs g WHERE g.study_id = s.id AND g.status = 'done') AS ga_runs_done, \
+     (SELECT coalesce(sum(CASE WHEN g.status = 'done' THEN s.generations_total / max(s.ga_runs_total, 1) \
+         ELSE min(coalesce(g.generation, 0), s.generations_total / max(s.ga_runs_total, 1)) END), 0) \
+         FROM ga_runs g WHERE g.study_id = s.id) AS generations_done, \
      (SELECT group_concat(trial_id, ',') FROM (SELECT trial_id FROM study_trials t WHERE t.study_id = s.id ORDER BY position)) AS trial_ids";
 
 fn study_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<StudyRecord> {
@@ -121,34 +150,6 @@ async fn holds_lease(
             .fetch_optional(&mut **tx)
             .await?;
     Ok(held.is_some())
-}
-
-/// Recompute a study's progress from its GA runs (a done run counts its whole budget).
-async fn refresh_progress(
-    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
-    study_id: i64,
-    now_ms: i64,
-) -> StoreResult<Progress> {
-    let row = sqlx::query(
-        "UPDATE studies SET \
-           ga_runs_done = (SELECT count(*) FROM ga_runs WHERE study_id = ?1 AND status = 'done'), \
-           generations_done = min(generations_total, (SELECT coalesce(sum(CASE WHEN status = 'done' \
-               THEN generations_total / max(ga_runs_total, 1) ELSE coalesce(generation, 0) END), 0) \
-               FROM ga_runs WHERE study_id = ?1)), \
-           updated_at = ?2 \
-         WHERE id = ?1 \
-         RETURNING ga_runs_done, ga_runs_total, generations_done, generations_total",
-    )
-    .bind(study_id)
-    .bind(now_ms)
-    .fetch_one(&mut **tx)
-    .await?;
-    Ok(Progress {
-        ga_runs_done: row.try_get("ga_runs_done")?,
-        ga_runs_total: row.try_get("ga_runs_total")?,
-        generations_done: row.try_get("generations_done")?,
-        generations_total: row.try_get("generations_total")?,
-    })
 }
 
 #[async_trait::async_trait]
@@ -475,9 +476,11 @@ impl Store for SqliteStore {
         .execute(&mut *tx)
         .await?;
         tx.commit().await?;
-        Ok(Fenced::Written(()))
+        Ok(Fenced::Written)
     }
 
+    // One statement, fenced by the lease in its WHERE clause: atomic on its own, and the
+    // cheapest durable write there is (it runs after every generation of every GA run).
     async fn save_generation(
         &self,
         worker: &str,
@@ -486,25 +489,23 @@ impl Store for SqliteStore {
         generation: i64,
         ga_state_json: &str,
         now_ms: i64,
-    ) -> StoreResult<Fenced<Progress>> {
-        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
-            return Ok(Fenced::LeaseLost);
-        }
-        sqlx::query(
+    ) -> StoreResult<Fenced> {
+        let done = sqlx::query(
             "UPDATE ga_runs SET status = 'running', generation = ?, ga_state = ?, updated_at = ? \
-             WHERE study_id = ? AND run_index = ? AND status != 'done'",
+             WHERE study_id = ? AND run_index = ? AND status != 'done' AND EXISTS \
+               (SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?)",
         )
         .bind(generation)
         .bind(ga_state_json)
         .bind(now_ms)
         .bind(study_id)
         .bind(run_index)
-        .execute(&mut *tx)
+        .bind(study_id)
+        .bind(worker)
+        .bind(now_ms)
+        .execute(&self.pool)
         .await?;
-        let progress = refresh_progress(&mut tx, study_id, now_ms).await?;
-        tx.commit().await?;
-        Ok(Fenced::Written(progress))
+        Ok(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost })
     }
 
     async fn finish_run(
@@ -514,25 +515,23 @@ impl Store for SqliteStore {
         run_index: i64,
         result_json: &str,
         now_ms: i64,
-    ) -> StoreResult<Fenced<Progress>> {
-        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
-            return Ok(Fenced::LeaseLost);
-        }
+    ) -> StoreResult<Fenced> {
         // The final GA state is inside the result; the separate copy is no longer needed.
-        sqlx::query(
+        let done = sqlx::query(
             "UPDATE ga_runs SET status = 'done', result = ?, ga_state = NULL, updated_at = ? \
-             WHERE study_id = ? AND run_index = ? AND status != 'done'",
+             WHERE study_id = ? AND run_index = ? AND status != 'done' AND EXISTS \
+               (SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?)",
         )
         .bind(result_json)
         .bind(now_ms)
         .bind(study_id)
         .bind(run_index)
-        .execute(&mut *tx)
+        .bind(study_id)
+        .bind(worker)
+        .bind(now_ms)
+        .execute(&self.pool)
         .await?;
-        let progress = refresh_progress(&mut tx, study_id, now_ms).await?;
-        tx.commit().await?;
-        Ok(Fenced::Written(progress))
+        Ok(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost })
     }
 
     async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
@@ -543,8 +542,7 @@ impl Store for SqliteStore {
         match end {
             JobEnd::Completed { result_json, parameter_sets } => {
                 sqlx::query(
-                    "UPDATE studies SET state = 'completed', result = ?, ga_runs_done = ga_runs_total, \
-                     generations_done = generations_total, updated_at = ?, finished_at = ? WHERE id = ?",
+                    "UPDATE studies SET state = 'completed', result = ?, updated_at = ?, finished_at = ? WHERE id = ?",
                 )
                 .bind(&result_json)
                 .bind(now_ms)
@@ -593,7 +591,7 @@ impl Store for SqliteStore {
         }
         sqlx::query("DELETE FROM jobs WHERE study_id = ?").bind(study_id).execute(&mut *tx).await?;
         tx.commit().await?;
-        Ok(Fenced::Written(()))
+        Ok(Fenced::Written)
     }
 
     async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()> {
