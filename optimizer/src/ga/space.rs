@@ -5,17 +5,20 @@
 //!
 //! | parameter | bounds | why |
 //! |---|---|---|
-//! | σ²g (deg²/s) | 1e-7 … 1e2 | MEMS angle random walk is 1e-4…3e-3 deg²/s; tuned values go well below it when the gyro is trusted between updates, and well above it when σ²g absorbs scale and model errors during gait |
+//! | σ²g (deg²/s) | 1e-7 … 1e4 | MEMS angle random walk is 1e-4…3e-3 deg²/s; tuned values go well below it when the gyro is trusted between updates, and far above it when σ²g absorbs scale and model errors during gait (the Markovian filter may rely on the joint rows instead of a segment's gyro) |
 //! | σ²bg (deg²/s³) | 1e-10 … 1e1 | from a bias that is constant over a window (in-run drift of MEMS gyros is 1e-6…1e-3) up to fast bias changes from temperature and velocity-dependent errors |
-//! | τg (s) | 0.04 … 1e4 | from a bias state that decorrelates within two samples at 50 Hz (below ≈2T the discretisation F = I + A·T stops being meaningful, a = 1 − T/τg must stay positive) to one that is constant over the trial |
+//! | τg (s) | 0.02 … 1e4 | from a bias state that is white noise at 50 Hz (τg = T makes a = 1 − T/τg zero; below T the Euler discretisation F = I + A·T would flip its sign, so a study refuses a lower bound under the trial's sample period) to a bias constant over the trial |
 //! | σ²a (deg²) | 1e-3 … 1e4 | accelerometer-angle noise of a static MEMS sensor (≈0.1°) up to the tens of degrees motion adds during swing; a huge σ²a with a permissive ζ turns the update into a slow average of the accelerometer angle, which tuning often prefers |
-//! | ζ (m/s²), linear | 0.01 … 10 | ρ = \|‖a‖ − g\| is a few hundredths of m/s² at rest (noise) and up to ≈1 g in swing and at heel strike; 10 m/s² admits every sample |
+//! | ζ (m/s²), linear | 0.01 … 20 | ρ = \|‖a‖ − g\| is a few hundredths of m/s² at rest (noise), several m/s² in swing and up to ≈2 g at heel strike; 20 m/s² admits every sample, so ungated filters (often preferred with a large σ²a) are inside the range. The linear scale the SPEC asks for spends most genes on permissive values |
 //! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play |
 //! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
 //!
-//! Tuned values within 1 % (in gene space) of a bound are flagged: the bound, not the data,
-//! decided them.
+//! Tuned values within 1 % (in gene space) of a bound are checked by moving the bound out
+//! (a decade, or a tenth of a linear range): if the training cost drops by more than 0.1 %
+//! the bound decided the value and it is flagged; otherwise the cost does not depend on the
+//! parameter there (a ζ above every ρ, a variance too small to matter) and it is listed as
+//! insensitive.
 
 use serde::{Deserialize, Serialize};
 
@@ -74,14 +77,33 @@ impl ParameterSpace {
         self.parameters.iter().zip(genes).map(|(p, g)| p.decode(*g)).collect()
     }
 
-    /// Names of the parameters whose gene lies within `margin` of 0 or 1.
-    pub fn at_bounds(&self, genes: &[f64], margin: f64) -> Vec<String> {
-        self.parameters
+    /// The parameters whose gene lies within `margin` of 0 or 1: (index, true for the
+    /// upper bound).
+    pub fn near_bounds(&self, genes: &[f64], margin: f64) -> Vec<(usize, bool)> {
+        genes
             .iter()
-            .zip(genes)
+            .enumerate()
             .filter(|(_, g)| **g <= margin || **g >= 1.0 - margin)
-            .map(|(p, g)| format!("{} ({} bound)", p.name, if *g <= margin { "lower" } else { "upper" }))
+            .map(|(i, g)| (i, *g >= 1.0 - margin))
             .collect()
+    }
+
+    /// The value a decade (log scale) or a tenth of the range (linear scale) beyond the bound,
+    /// to test whether the bound is binding; `None` where the bound is a hard limit (κ ≤ 1, a
+    /// positive ζ).
+    pub fn beyond_bound(&self, index: usize, upper: bool) -> Option<f64> {
+        let p = &self.parameters[index];
+        let name = p.name.rsplit('.').next().unwrap_or(&p.name);
+        match (p.scale, upper) {
+            (_, true) if name == "kappa" && p.hi >= 1.0 => None,
+            (Scale::Log, true) => Some(p.hi * 10.0),
+            (Scale::Log, false) => Some(p.lo / 10.0),
+            (Scale::Linear, true) => Some(p.hi + 0.1 * (p.hi - p.lo)),
+            (Scale::Linear, false) => {
+                let v = p.lo - 0.1 * (p.hi - p.lo);
+                (v > 0.0).then_some(v).or(Some(p.lo / 10.0)).filter(|v| *v > 0.0)
+            }
+        }
     }
 }
 
@@ -102,11 +124,11 @@ pub struct Bounds {
 impl Default for Bounds {
     fn default() -> Self {
         Self {
-            sigma2_g: (1e-7, 1e2),
+            sigma2_g: (1e-7, 1e4),
             sigma2_bg: (1e-10, 1e1),
-            tau_g: (0.04, 1e4),
+            tau_g: (0.02, 1e4),
             sigma2_a: (1e-3, 1e4),
-            zeta: (0.01, 10.0),
+            zeta: (0.01, 20.0),
             sigma2_e: (1e-5, 1e2),
             p_theta: (1e-3, 1e3),
             kappa: (1e-4, 1.0),
@@ -204,7 +226,13 @@ impl FilterSpace {
 
     /// Genes → typed parameters.
     pub fn params(&self, genes: &[f64]) -> FilterParams {
-        let v = self.space.decode(genes);
+        self.params_from_values(&self.space.decode(genes))
+    }
+
+    /// Parameter values, in the order of [`FilterSpace::space`] (not limited to the bounds)
+    /// → typed parameters.
+    pub fn params_from_values(&self, v: &[f64]) -> FilterParams {
+        assert_eq!(v.len(), self.dimension(), "one value per parameter");
         let n = self.segments.len();
         let model =
             |o: usize| SegmentModel { sigma2_g: v[o], sigma2_bg: v[o + 1], tau_g: v[o + 2], sigma2_a: v[o + 3] };

@@ -42,8 +42,12 @@ pub struct ParameterSet {
     /// The GA's best cost: mean over segments of the RMSE on the optimisation window.
     pub training_rmse_deg: f64,
     pub values: FilterParams,
-    /// Parameters tuned onto (within 1 % of) a bound.
+    /// Parameters tuned onto (within 1 % of) a bound that binds: moving the bound out would
+    /// lower the training cost, so the bound, not the data, decided them.
     pub at_bounds: Vec<String>,
+    /// Parameters tuned onto a bound where the cost no longer depends on them (e.g. ζ above
+    /// every ρ of the window, a variance too small to matter): not a problem of the bounds.
+    pub insensitive_at_bounds: Vec<String>,
     pub stop: StopReason,
     pub generations: usize,
     pub evaluations: usize,
@@ -149,6 +153,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         let spec = &run.spec;
         let space = study.space(spec.filter);
         let state = &run.outcome_state;
+        let (at_bounds, insensitive_at_bounds) = study.bound_flags(run);
         parameters.push(ParameterSet {
             trial: trial_names[spec.trial].clone(),
             filter: spec.filter,
@@ -156,7 +161,8 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
             start: spec.start,
             training_rmse_deg: state.best_cost,
             values: space.params(&state.best_genes),
-            at_bounds: space.space.at_bounds(&state.best_genes, BOUND_MARGIN),
+            at_bounds,
+            insensitive_at_bounds,
             stop: run.stop,
             generations: state.generation,
             evaluations: state.evaluations,
