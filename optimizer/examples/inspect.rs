@@ -1,11 +1,26 @@
+//! Look inside one tuned parameter set of a study result: its RMSE and accelerometer use on
+//! every optimisation and validation window, and the foot's trace on the first validation
+//! window (estimate, reference, accelerometer angle, ρ, update flag every half second).
+//!
+//! Run: `cargo run --release -p kftune-optimizer --example inspect -- RESULT.json FILTER CALIBRATION START`
+//! (RESULT.json from `kftune tune datasets/bundled-walk --json RESULT.json`).
+
 use optimizer::filters::*;
 use optimizer::study::*;
 use optimizer::trial::import::*;
 fn main() {
     let args: Vec<String> = std::env::args().collect();
+    if args.len() != 5 {
+        eprintln!("usage: inspect RESULT.json FILTER CALIBRATION START");
+        std::process::exit(2);
+    }
     let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&args[1]).unwrap()).unwrap();
     let (filter, cal, start): (String, String, usize) = (args[2].clone(), args[3].clone(), args[4].parse().unwrap());
-    let trial = import_dir(std::path::Path::new("../datasets/bundled-walk"), &ImportOptions::default()).unwrap();
+    let trial = import_dir(
+        &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"),
+        &ImportOptions::default(),
+    )
+    .unwrap();
     let config: StudyConfig = serde_json::from_value(json["config"].clone()).unwrap();
     let study = Study::new(
         vec![trial],

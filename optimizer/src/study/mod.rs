@@ -134,7 +134,10 @@ impl Study {
             let dt = trials.iter().map(|t| t.dt()).fold(0.0, f64::max);
             push(
                 "bounds.tau_g",
-                format!("the lower bound {} s is below the sample period {dt} s: F = I + A·T needs τg ≥ T (so 1 − T/τg ≥ 0)", config.bounds.tau_g.0),
+                format!(
+                    "the lower bound {} s is below the sample period {dt} s: F = I + A·T needs τg ≥ T (so 1 − T/τg ≥ 0)",
+                    config.bounds.tau_g.0
+                ),
             );
         }
         if config.filters.contains(&FilterKind::Markovian) && joints.is_empty() {
@@ -373,15 +376,19 @@ impl Study {
         let values = space.space.decode(genes);
         let data = self.prepared(run.spec.trial, &run.spec.calibration);
         let window = self.layouts[run.spec.trial].optimisation[run.spec.start];
-        let cost = |v: &[f64]| evaluate(data, &space.params_from_values(v), &self.config.conventions, self.run_of(&window)).mean_rmse_deg;
+        let cost = |v: &[f64]| {
+            evaluate(data, &space.params_from_values(v), &self.config.conventions, self.run_of(&window)).mean_rmse_deg
+        };
         let at = cost(&values);
         let (mut binding, mut insensitive) = (Vec::new(), Vec::new());
         for (i, upper) in space.space.near_bounds(genes, result::BOUND_MARGIN) {
             let label = format!("{} ({} bound)", space.space.parameters[i].name, if upper { "upper" } else { "lower" });
             let def = &space.space.parameters[i];
             // τg cannot go below the sample period (the discretisation's limit).
-            let limit = if def.name.ends_with("tau_g") && !upper { Some(self.trials[run.spec.trial].dt()) } else { None };
-            let beyond = space.space.beyond_bound(i, upper).map(|b| limit.map_or(b, |t| b.max(t))).filter(|b| *b != def.lo);
+            let limit =
+                if def.name.ends_with("tau_g") && !upper { Some(self.trials[run.spec.trial].dt()) } else { None };
+            let beyond =
+                space.space.beyond_bound(i, upper).map(|b| limit.map_or(b, |t| b.max(t))).filter(|b| *b != def.lo);
             let beyond = beyond.map(|b| {
                 let mut v = values.clone();
                 v[i] = b;
