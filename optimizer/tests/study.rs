@@ -1,0 +1,144 @@
+//! The study protocol end to end on small budgets: the durable-job path (GA runs one by one,
+//! interrupted and resumed, then assembled) gives exactly what `run_all` gives; several trials
+//! make trials the ANOVA's subjects; configuration problems name their field.
+
+use std::path::Path;
+
+use optimizer::filters::FilterKind;
+use optimizer::ga::{Cancellation, Control, GaConfig, GaState, NoObserver};
+use optimizer::simulate::{SimulationConfig, simulate};
+use optimizer::study::{Initialisation, Study, StudyConfig, StudyError};
+use optimizer::trial::Trial;
+use optimizer::trial::import::{ImportOptions, import_dir};
+
+fn bundled() -> Trial {
+    import_dir(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"), &ImportOptions::default())
+        .unwrap()
+}
+
+fn small(filters: &[FilterKind], calibrations: &[&str]) -> StudyConfig {
+    StudyConfig {
+        filters: filters.to_vec(),
+        calibrations: calibrations.iter().map(|s| s.to_string()).collect(),
+        ga: GaConfig { population: 12, generations: 4, ..GaConfig::default() },
+        seed: 3,
+        ..StudyConfig::default()
+    }
+}
+
+#[test]
+fn job_path_with_interruptions_equals_run_all() {
+    let study =
+        Study::new(vec![bundled()], small(&[FilterKind::Local, FilterKind::Markovian], &["cal2", "cal3"])).unwrap();
+    let all = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+
+    // Run each GA run separately, interrupting every other one after generation 2 and
+    // resuming it from its JSON-saved state, in reverse order.
+    let mut results = Vec::new();
+    for spec in study.ga_runs().iter().rev() {
+        let r = if spec.index % 2 == 0 {
+            let cancel = Cancellation::new();
+            let mut saved = String::new();
+            let mut observer = |s: &GaState| {
+                saved = serde_json::to_string(s).unwrap();
+                if s.generation == 2 {
+                    cancel.cancel();
+                }
+                Control::Continue
+            };
+            let state = *study.run_ga(spec, None, &mut observer, &cancel).unwrap_err();
+            assert_eq!(state.generation, 2);
+            let restored: GaState = serde_json::from_str(&saved).unwrap();
+            study.run_ga(spec, Some(restored), &mut NoObserver, &Cancellation::new()).unwrap()
+        } else {
+            study.run_ga(spec, None, &mut NoObserver, &Cancellation::new()).unwrap()
+        };
+        results.push(r);
+    }
+    let assembled = study.assemble(results);
+    assert_eq!(serde_json::to_value(&assembled).unwrap(), serde_json::to_value(&all).unwrap());
+    assert_eq!(all.parameters.len(), 2 * 2 * 6);
+    assert_eq!(all.evaluations.len(), 2 * 2 * 36 * 4);
+}
+
+#[test]
+fn table_1_cells_are_the_means_of_the_evaluations() {
+    let study = Study::new(vec![bundled()], small(&[FilterKind::Matricial], &["cal1"])).unwrap();
+    let r = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    let col = r.table1.columns.iter().position(|c| c.method == "matricial" && c.calibration == "cal1").unwrap();
+    for (row, seg) in r.table1.rows.iter().zip(["trunk", "thigh", "shank", "foot"]) {
+        let v: Vec<f64> = r.evaluations.iter().filter(|e| e.segment == seg).map(|e| e.rmse_deg).collect();
+        assert_eq!(v.len(), 36);
+        let mean = v.iter().sum::<f64>() / 36.0;
+        let sd = (v.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / 35.0).sqrt();
+        assert!((row.cells[col].mean - mean).abs() < 1e-12 && (row.cells[col].sd - sd).abs() < 1e-12, "{seg}");
+    }
+    // Baseline columns hold the 6 validation windows.
+    let gyro = r.results.iter().find(|x| x.filter == "gyro-only" && x.segment == "mean").unwrap();
+    assert_eq!(gyro.n, 6);
+    // The statistics leave out the calibration factor (one level) and say so.
+    assert_eq!(r.statistics.factors, ["segment"]);
+    assert!(r.statistics.notes.iter().any(|n| n.contains("calibration has 1 level")));
+}
+
+#[test]
+fn warm_runs_start_at_the_half_and_score_the_window() {
+    let study = Study::new(
+        vec![bundled()],
+        StudyConfig { initialisation: Initialisation::Warm, ..small(&[FilterKind::Local], &["cal1"]) },
+    )
+    .unwrap();
+    let w = study.layout(0).validation[3];
+    let run = study.run_of(&w);
+    assert_eq!((run.init, run.score_start, run.end), (w.half_start, w.start, w.end));
+    assert!(run.init < run.score_start);
+}
+
+#[test]
+fn several_trials_make_trials_the_subjects() {
+    let tmp = tempfile::tempdir().unwrap();
+    let trials: Vec<Trial> = (0..3)
+        .map(|i| {
+            let dir = tmp.path().join(format!("t{i}"));
+            simulate(&SimulationConfig::new(100 + i)).write(&dir).unwrap();
+            import_dir(&dir, &ImportOptions::default()).unwrap()
+        })
+        .collect();
+    let study = Study::new(
+        trials,
+        small(&[FilterKind::Local, FilterKind::Complementary, FilterKind::Markovian], &["cal1", "cal3"]),
+    )
+    .unwrap();
+    let r = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    assert_eq!(r.trials.len(), 3);
+    assert_eq!(r.parameters.len(), 3 * 3 * 2 * 6);
+    let s = &r.statistics;
+    assert_eq!(s.subjects, "trials");
+    let anova = s.anova.as_ref().expect("an ANOVA with trials as subjects");
+    assert_eq!(anova.n_subjects, 3);
+    // The ANOVA's filters are the Kalman ones only (the complementary peer is excluded).
+    assert_eq!(anova.factors.iter().find(|f| f.name == "filter").unwrap().levels, ["local", "markovian"]);
+}
+
+#[test]
+fn configuration_problems_name_their_fields() {
+    let bad = StudyConfig {
+        filters: vec![FilterKind::Local, FilterKind::Local],
+        calibrations: vec!["cal7".into()],
+        ga: GaConfig { population: 2, elites: 5, ..GaConfig::default() },
+        protocol: optimizer::protocol::Protocol { trim_s: 25.0, ..Default::default() },
+        ..StudyConfig::default()
+    };
+    let Err(StudyError::Config(problems)) = Study::new(vec![bundled()], bad) else { panic!("accepted") };
+    let fields: Vec<&str> = problems.iter().map(|p| p.field.as_str()).collect();
+    for f in ["filters", "ga.population", "ga.elites", "calibrations"] {
+        assert!(fields.contains(&f), "{f} not reported: {problems:?}");
+    }
+    assert!(fields.iter().any(|f| f.starts_with("protocol")), "{problems:?}");
+    let low_tau = StudyConfig {
+        bounds: optimizer::ga::space::Bounds { tau_g: (0.005, 10.0), ..Default::default() },
+        ..StudyConfig::default()
+    };
+    let Err(StudyError::Config(problems)) = Study::new(vec![bundled()], low_tau) else { panic!("accepted") };
+    assert!(problems.iter().any(|p| p.field == "bounds.tau_g" && p.message.contains("sample period")), "{problems:?}");
+}
