@@ -48,6 +48,27 @@ pub struct TraceBuffer {
     pub accel_mask: Vec<u32>,
 }
 
+impl TraceBuffer {
+    /// Make room for `run` over `segments` segments.
+    fn start(&mut self, segments: usize, run: &Run) {
+        self.estimate_deg = vec![Vec::with_capacity(run.end - run.init); segments];
+        self.accel_mask = Vec::with_capacity(run.end - run.init);
+    }
+
+    /// Record sample `k`: θ̂ = Ω + c + Δθ̂ for each segment (lane 0), and the update flags.
+    fn record(&mut self, data: &PreparedInputs, k: usize, c: &[f64], delta: impl Fn(usize) -> f64, accel_mask: u32) {
+        for (i, est) in self.estimate_deg.iter_mut().enumerate() {
+            est.push(data.inputs.segments[i].integrated_deg[k] + c[i] + delta(i));
+        }
+        self.accel_mask.push(accel_mask);
+    }
+}
+
+/// Bit i set where lane 0 of `mask[i]` is 1.0.
+fn lane0_bits<const L: usize>(mask: &[[f64; L]]) -> u32 {
+    mask.iter().enumerate().fold(0, |bits, (i, m)| bits | (u32::from(m[0] == 1.0) << i))
+}
+
 /// One segment's Local/Matricial parameters in `L` lanes, already discretised.
 #[derive(Clone, Copy, Debug)]
 pub struct GatedSegmentLanes<const L: usize> {
@@ -171,8 +192,7 @@ pub fn gated<const L: usize, const JOINT: bool>(
     // 1.0 where the segment's accelerometer row is in this step's update, else 0.0.
     let mut mask = vec![[0.0f64; L]; n];
     if let Some(tr) = trace.as_deref_mut() {
-        tr.estimate_deg = vec![Vec::with_capacity(run.end - run.init); n];
-        tr.accel_mask = Vec::with_capacity(run.end - run.init);
+        tr.start(n, &run);
     }
     assert!(run.end * n <= data.d.len() && lanes.segments.len() == n && c.len() == n);
 
@@ -225,12 +245,7 @@ pub fn gated<const L: usize, const JOINT: bool>(
             }
         }
         if let Some(tr) = trace.as_deref_mut() {
-            let mut bits = 0u32;
-            for i in 0..n {
-                tr.estimate_deg[i].push(data.inputs.segments[i].integrated_deg[k] + c[i] + state[i].xt[0]);
-                bits |= u32::from(mask[i][0] == 1.0) << i;
-            }
-            tr.accel_mask.push(bits);
+            tr.record(data, k, &c, |i| state[i].xt[0], lane0_bits(&mask));
         }
     }
     into_scores(&acc, any_used, run.scored_len())
@@ -260,8 +275,7 @@ pub fn complementary<const L: usize>(
     let mut acc = vec![SegmentAcc::<L>::ZERO; n];
     let mut any_used = [0.0f64; L];
     if let Some(tr) = trace.as_deref_mut() {
-        tr.estimate_deg = vec![Vec::with_capacity(run.end - run.init); n];
-        tr.accel_mask = Vec::with_capacity(run.end - run.init);
+        tr.start(n, &run);
     }
     assert!(run.end * n <= data.d.len() && lanes.kappa.len() == n && lanes.zeta.len() == n);
     for k in run.init..run.end {
@@ -291,12 +305,7 @@ pub fn complementary<const L: usize>(
             }
         }
         if let Some(tr) = trace.as_deref_mut() {
-            let mut bits = 0u32;
-            for i in 0..n {
-                tr.estimate_deg[i].push(data.inputs.segments[i].integrated_deg[k] + c[i] + delta[i][0]);
-                bits |= u32::from(mask[i][0] == 1.0) << i;
-            }
-            tr.accel_mask.push(bits);
+            tr.record(data, k, &c, |i| delta[i][0], lane0_bits(&mask));
         }
     }
     into_scores(&acc, any_used, run.scored_len())
@@ -454,8 +463,7 @@ fn markovian_fixed<V: Lanes8, const M: usize>(
     let mut used = vec![zero; n];
     let mut any_used = zero;
     if let Some(tr) = trace.as_deref_mut() {
-        tr.estimate_deg = vec![Vec::with_capacity(run.end - run.init); n];
-        tr.accel_mask = Vec::with_capacity(run.end - run.init);
+        tr.start(n, &run);
     }
     let joint_offsets: Vec<f64> = data.joint_links.iter().map(|&(pr, di, s)| s * (c[pr] - c[di])).collect();
     assert!(lanes.a.len() == n && lanes.qg.len() == n && lanes.qb.len() == n && lanes.r.len() == n);
@@ -530,10 +538,7 @@ fn markovian_fixed<V: Lanes8, const M: usize>(
             any_used = any_used.add(mask);
         }
         if let Some(tr) = trace.as_deref_mut() {
-            for i in 0..n {
-                tr.estimate_deg[i].push(data.inputs.segments[i].integrated_deg[k] + c[i] + x[2 * i].to_array()[0]);
-            }
-            tr.accel_mask.push(u32::from(mask_theta[0] == 1.0) << theta);
+            tr.record(data, k, &c, |i| x[2 * i].to_array()[0], u32::from(mask_theta[0] == 1.0) << theta);
         }
     }
     LaneScores {
