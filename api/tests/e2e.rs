@@ -332,6 +332,15 @@ async fn the_openapi_document_lists_every_endpoint() {
         assert!(paths.get(path).and_then(|p| p.get(method)).is_some(), "{method} {path} is missing");
     }
     assert_eq!(paths.len(), 17);
+    let mut operation_ids: Vec<&str> = paths
+        .values()
+        .flat_map(|p| p.as_object().unwrap().values())
+        .map(|o| o["operationId"].as_str().unwrap())
+        .collect();
+    let count = operation_ids.len();
+    operation_ids.sort();
+    operation_ids.dedup();
+    assert_eq!(operation_ids.len(), count, "operation ids repeat");
     // Every schema reference resolves.
     let schemas = doc["components"]["schemas"].as_object().unwrap();
     fn refs(v: &Value, out: &mut Vec<String>) {

@@ -262,6 +262,16 @@ pub fn openapi_json() -> &'static Value {
         doc["paths"]["/api/studies"]["post"]["requestBody"]["content"]["application/json"]["example"] =
             studies::example_request();
         doc["security"] = json!([{}, {"bearer": []}]);
+        // Handler names repeat across modules (`trials::create`, `studies::create`); operation
+        // ids must be unique, so each is prefixed with its tag.
+        if let Some(paths) = doc["paths"].as_object_mut() {
+            for operation in paths.values_mut().filter_map(Value::as_object_mut).flat_map(|p| p.values_mut()) {
+                let tag = operation["tags"][0].as_str().unwrap_or("api").to_string();
+                if let Some(id) = operation["operationId"].as_str() {
+                    operation["operationId"] = Value::String(format!("{tag}_{id}"));
+                }
+            }
+        }
         doc
     })
 }
