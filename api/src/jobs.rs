@@ -187,7 +187,11 @@ impl JobRunner {
                     tokio::select! {
                         _ = self.wake.notified() => {}
                         _ = tokio::time::sleep(self.timing.poll) => {}
-                        _ = shutdown.changed() => {}
+                        changed = shutdown.changed() => {
+                            if changed.is_err() {
+                                break; // the service is gone
+                            }
+                        }
                     }
                 }
                 Err(e) => {
@@ -232,11 +236,15 @@ impl JobRunner {
                 let lease_ms = runner.timing.lease.as_millis() as i64;
                 let mut tick = tokio::time::interval(runner.timing.heartbeat);
                 tick.tick().await;
+                let mut shutting_down = false;
                 loop {
                     tokio::select! {
                         _ = tick.tick() => {}
-                        _ = shutdown.changed() => {
-                            if *shutdown.borrow() {
+                        // A dropped sender counts as a shutdown too. The lease is still renewed
+                        // until the runs have stopped and the job is released.
+                        changed = shutdown.changed(), if !shutting_down => {
+                            if changed.is_err() || *shutdown.borrow() {
+                                shutting_down = true;
                                 control.stop(StopCause::Shutdown);
                             }
                             continue;
