@@ -1,0 +1,167 @@
+//! The storage contract, on the SQLite backend (in memory): the queue, leases and their
+//! fencing, cancellation and trial deletion. Times are given explicitly, so nothing here
+//! waits or depends on the clock. A second backend should pass the same checks.
+
+use api::store::*;
+
+async fn store_with_study(runs: i64) -> (SqliteStore, i64, i64) {
+    let store = SqliteStore::connect("sqlite::memory:").await.unwrap();
+    store.migrate().await.unwrap();
+    let trial = store
+        .insert_trial(NewTrial {
+            name: "t".into(),
+            source: "upload".into(),
+            summary: serde_json::json!({"segments": ["thigh"]}),
+            trial_json: "{}".into(),
+        })
+        .await
+        .unwrap();
+    let runs = (0..runs)
+        .map(|i| NewGaRun {
+            run_index: i,
+            trial_index: 0,
+            filter: "local".into(),
+            calibration: "cal1".into(),
+            start_point: i,
+        })
+        .collect();
+    let CreateStudyOutcome::Created(study) = store
+        .create_study(NewStudy { config_json: "{}".into(), trial_ids: vec![trial.id], runs, generations_per_run: 10 })
+        .await
+        .unwrap()
+    else {
+        panic!("the trial exists");
+    };
+    assert_eq!(study.state, StudyState::Queued);
+    (store, trial.id, study.id)
+}
+
+#[tokio::test]
+async fn leases_fence_every_job_write() {
+    let (store, _, id) = store_with_study(2).await;
+    let lease = 1_000;
+    let job = store.claim_job("w1", 10_000, lease).await.unwrap().unwrap();
+    assert_eq!((job.study_id, job.claims), (id, 1));
+    assert!(store.claim_job("w2", 10_500, lease).await.unwrap().is_none(), "a held lease is not claimable");
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Running);
+
+    assert_eq!(store.start_run("w1", id, 0, None, 10_100).await.unwrap(), Fenced::Written);
+    assert_eq!(store.save_generation("w1", id, 0, 0, "{\"g\":0}", 10_200).await.unwrap(), Fenced::Written);
+    assert_eq!(store.save_generation("w1", id, 0, 1, "{\"g\":1}", 10_300).await.unwrap(), Fenced::Written);
+    let progress = store.get_study(id).await.unwrap().unwrap().progress;
+    assert_eq!(progress, Progress { ga_runs_done: 0, ga_runs_total: 2, generations_done: 1, generations_total: 20 });
+    assert_eq!(store.heartbeat("w1", id, 10_900, lease).await.unwrap(), Heartbeat::Renewed { cancel_requested: false });
+
+    // w1 stalls past its lease; w2 takes the job over.
+    let job = store.claim_job("w2", 12_000, lease).await.unwrap().unwrap();
+    assert_eq!(job.claims, 2);
+    for write in [
+        store.save_generation("w1", id, 0, 2, "{\"g\":2}", 12_100).await.unwrap(),
+        store.finish_run("w1", id, 0, "{}", 12_100).await.unwrap(),
+        store.start_run("w1", id, 1, None, 12_100).await.unwrap(),
+        store.end_job("w1", id, JobEnd::Cancelled, 12_100).await.unwrap(),
+    ] {
+        assert_eq!(write, Fenced::LeaseLost);
+    }
+    assert_eq!(store.heartbeat("w1", id, 12_100, lease).await.unwrap(), Heartbeat::LeaseLost);
+    // The saved state is w1's last committed one, for w2 to resume from.
+    let runs = store.ga_runs(id, true).await.unwrap();
+    assert_eq!(runs[0].status, RunStatus::Running);
+    assert_eq!(runs[0].generation, Some(1));
+    assert_eq!(runs[0].ga_state.as_deref(), Some("{\"g\":1}"));
+    assert_eq!(runs[1].status, RunStatus::Pending);
+
+    assert_eq!(store.start_run("w2", id, 0, Some(1), 12_200).await.unwrap(), Fenced::Written);
+    assert_eq!(store.finish_run("w2", id, 0, "{\"done\":0}", 12_300).await.unwrap(), Fenced::Written);
+    assert_eq!(store.finish_run("w2", id, 1, "{\"done\":1}", 12_300).await.unwrap(), Fenced::Written);
+    let runs = store.ga_runs(id, true).await.unwrap();
+    assert_eq!((runs[0].attempts, runs[0].resumed_from), (2, Some(1)));
+    assert!(runs.iter().all(|r| r.status == RunStatus::Done && r.ga_state.is_none() && r.result.is_some()));
+    // A done run is never written again.
+    assert_eq!(store.save_generation("w2", id, 0, 3, "{}", 12_400).await.unwrap(), Fenced::LeaseLost);
+
+    let row = ParameterRow {
+        study_id: id,
+        run_index: 0,
+        trial_id: 1,
+        trial_name: "t".into(),
+        filter: "local".into(),
+        calibration: "cal1".into(),
+        start_point: 0,
+        training_rmse_deg: 1.25,
+        segments: vec!["thigh".into()],
+        parameter_set: serde_json::json!({"values": {}}),
+    };
+    let end = JobEnd::Completed { result_json: "{\"ok\":true}".into(), parameter_sets: vec![row] };
+    assert_eq!(store.end_job("w2", id, end, 12_500).await.unwrap(), Fenced::Written);
+    let study = store.get_study(id).await.unwrap().unwrap();
+    assert_eq!(study.state, StudyState::Completed);
+    assert_eq!(study.progress.generations_done, 20);
+    assert_eq!(store.study_result(id).await.unwrap().as_deref(), Some("{\"ok\":true}"));
+    assert!(store.claim_job("w3", 99_000, lease).await.unwrap().is_none(), "a finished study leaves the queue");
+    let found = store.parameters(&ParameterQuery { filter: Some("local".into()), ..Default::default() }).await.unwrap();
+    assert_eq!(found.len(), 1);
+    let none =
+        store.parameters(&ParameterQuery { calibration: Some("cal2".into()), ..Default::default() }).await.unwrap();
+    assert!(none.is_empty());
+}
+
+#[tokio::test]
+async fn a_released_job_is_claimable_at_once() {
+    let (store, _, id) = store_with_study(1).await;
+    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    store.release_job("w1", id, 2_000).await.unwrap();
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
+    let job = store.claim_job("w2", 2_001, 60_000).await.unwrap().unwrap();
+    assert_eq!(job.claims, 2);
+}
+
+#[tokio::test]
+async fn cancel_and_delete() {
+    let (store, trial, id) = store_with_study(1).await;
+    // A trial a study uses stays.
+    assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::InUse(s) if s == vec![id]));
+    assert!(matches!(store.delete_trial(trial + 1).await.unwrap(), DeleteTrialOutcome::NotFound));
+    // Running: flagged, and the heartbeat relays it.
+    store.claim_job("w1", 1_000, 10_000).await.unwrap().unwrap();
+    assert!(
+        matches!(store.request_cancel(id, 1_500).await.unwrap(), CancelOutcome::Requested(s) if s.cancel_requested)
+    );
+    assert_eq!(store.heartbeat("w1", id, 2_000, 10_000).await.unwrap(), Heartbeat::Renewed { cancel_requested: true });
+    assert_eq!(store.end_job("w1", id, JobEnd::Cancelled, 2_100).await.unwrap(), Fenced::Written);
+    assert!(matches!(store.request_cancel(id, 2_200).await.unwrap(), CancelOutcome::AlreadyFinished(_)));
+    assert!(matches!(store.request_cancel(id + 1, 2_200).await.unwrap(), CancelOutcome::NotFound));
+    // Queued (or its worker's lease expired): cancelled at once and dequeued.
+    let (store, _, id) = store_with_study(1).await;
+    assert!(
+        matches!(store.request_cancel(id, 1_000).await.unwrap(), CancelOutcome::Cancelled(s) if s.state == StudyState::Cancelled)
+    );
+    assert!(store.claim_job("w1", 1_100, 10_000).await.unwrap().is_none());
+    // A study that names a missing trial is not created.
+    let outcome = store
+        .create_study(NewStudy {
+            config_json: "{}".into(),
+            trial_ids: vec![1, 42],
+            runs: vec![],
+            generations_per_run: 1,
+        })
+        .await
+        .unwrap();
+    assert!(matches!(outcome, CreateStudyOutcome::UnknownTrial { position: 1, id: 42 }));
+    assert_eq!(store.list_studies().await.unwrap().len(), 1);
+}
+
+#[tokio::test]
+async fn the_bundled_marker_inserts_once() {
+    let store = SqliteStore::connect("sqlite::memory:").await.unwrap();
+    store.migrate().await.unwrap();
+    let new = || NewTrial {
+        name: "b".into(),
+        source: "bundled".into(),
+        summary: serde_json::json!({}),
+        trial_json: "{}".into(),
+    };
+    assert!(store.insert_trial_once("k", new()).await.unwrap().is_some());
+    assert!(store.insert_trial_once("k", new()).await.unwrap().is_none());
+    assert_eq!(store.list_trials().await.unwrap().len(), 1);
+}
