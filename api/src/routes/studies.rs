@@ -17,7 +17,7 @@ use axum::response::{IntoResponse, Response};
 use futures::Stream;
 use optimizer::filters::{Baseline, FilterKind, Unreliable, baseline_trace, trace};
 use optimizer::protocol::Protocol;
-use optimizer::study::{Initialisation, Study, StudyConfig, StudyResult};
+use optimizer::study::{BaselineRecord, EvaluationRecord, Initialisation, ParameterSet, ResultRow, Study, StudyConfig};
 use optimizer::trial::Trial;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -397,13 +397,31 @@ async fn result_value(state: &AppState, raw: &str) -> Result<Value, ApiError> {
     serde_json::from_str(&json).map_err(|e| ApiError::Internal(format!("the stored result does not parse: {e}")))
 }
 
-async fn typed_result(state: &AppState, raw: &str) -> Result<(StudyRecord, StudyResult), ApiError> {
+/// The parts of a stored result the CSV and trace endpoints read, typed. Reading only these
+/// (serde skips the rest) keeps a non-finite number elsewhere — JSON stores it as `null` —
+/// from making the whole document unreadable.
+#[derive(Deserialize)]
+struct ResultParts {
+    config: StudyConfig,
+    trials: Vec<NamedTrial>,
+    parameters: Vec<ParameterSet>,
+    results: Vec<ResultRow>,
+    evaluations: Vec<EvaluationRecord>,
+    baselines: Vec<BaselineRecord>,
+}
+
+#[derive(Deserialize)]
+struct NamedTrial {
+    name: String,
+}
+
+async fn result_parts(state: &AppState, raw: &str) -> Result<(StudyRecord, ResultParts), ApiError> {
     let (study, json) = completed_result(state, raw).await?;
-    let result = tokio::task::spawn_blocking(move || serde_json::from_str::<StudyResult>(&json))
+    let parts = tokio::task::spawn_blocking(move || serde_json::from_str::<ResultParts>(&json))
         .await
         .map_err(|e| ApiError::Internal(format!("reading the result panicked: {e}")))?
         .map_err(|e| ApiError::Internal(format!("the stored result does not parse: {e}")))?;
-    Ok((study, result))
+    Ok((study, parts))
 }
 
 fn pick(value: &Value, fields: &[&str]) -> Value {
@@ -469,7 +487,7 @@ pub async fn results(
             Ok(Json(pick(&result_value(&state, &id).await?, &["results", "table1"])).into_response())
         }
         "csv" => {
-            let (_, result) = typed_result(&state, &id).await?;
+            let (_, result) = result_parts(&state, &id).await?;
             match query.table.as_deref().unwrap_or("results") {
                 "results" => csv_response(&result.results),
                 "evaluations" => csv_response(&result.evaluations),
@@ -578,7 +596,7 @@ pub async fn traces(
     query: Result<Query<TraceQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Json<TraceResponse>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let (study, result) = typed_result(&state, &id).await?;
+    let (study, result) = result_parts(&state, &id).await?;
     let position = match q.trial {
         None => 0,
         Some(t) => study
