@@ -35,7 +35,8 @@ use tokio::sync::{Notify, watch};
 use crate::events::{EventHub, StudyEvent};
 use crate::now_ms;
 use crate::store::{
-    ClaimedJob, Fenced, Heartbeat, JobEnd, ParameterRow, Progress, RunStatus, Store, StoreError, StudyState,
+    ClaimedJob, Fenced, GenerationSave, Heartbeat, JobEnd, ParameterRow, Progress, RunStatus, Store, StoreError,
+    StudyState,
 };
 
 /// Timing of leases and polling.
@@ -117,11 +118,19 @@ enum RunOutcome {
     Failed(String),
 }
 
+/// GA threads per worker thread asked for. A GA thread waits for its generation's commit
+/// (a disk flush, 1–4 ms here) before it computes the next, so with only one thread per core
+/// the cores would idle through every flush; with several, other runs compute meanwhile and
+/// their saves share the next flush (see [`GenerationWriter`]). Results do not depend on it.
+pub const GA_THREADS_PER_WORKER: usize = 4;
+
 /// The worker of one process.
 pub struct JobRunner {
     store: Arc<dyn Store>,
     events: EventHub,
     pool: Arc<rayon::ThreadPool>,
+    /// The worker threads asked for (the pool has [`GA_THREADS_PER_WORKER`] times as many).
+    threads: usize,
     worker_id: String,
     timing: JobTiming,
     wake: Notify,
@@ -133,7 +142,7 @@ impl JobRunner {
     /// A runner whose GA runs use a pool of `threads` threads.
     pub fn new(store: Arc<dyn Store>, events: EventHub, threads: usize, timing: JobTiming) -> std::io::Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.max(1))
+            .num_threads(threads.max(1) * GA_THREADS_PER_WORKER)
             .thread_name(|i| format!("kftune-ga-{i}"))
             .build()
             .map_err(std::io::Error::other)?;
@@ -141,6 +150,7 @@ impl JobRunner {
             store,
             events,
             pool: Arc::new(pool),
+            threads: threads.max(1),
             worker_id: format!("worker-{}-{}", std::process::id(), now_ms()),
             timing,
             wake: Notify::new(),
@@ -152,8 +162,9 @@ impl JobRunner {
         &self.worker_id
     }
 
+    /// The worker threads asked for (`--workers`).
     pub fn threads(&self) -> usize {
-        self.pool.current_num_threads()
+        self.threads
     }
 
     /// A study was queued: look for work now rather than at the next poll.
@@ -369,6 +380,7 @@ impl JobRunner {
             let control = control.clone();
             let handle = tokio::runtime::Handle::current();
             let progress = Arc::clone(&progress);
+            let writer = GenerationWriter::start(Arc::clone(&store), worker.clone(), study_id, &handle);
             tokio::task::spawn_blocking(move || {
                 let context = RunContext {
                     progress: &progress,
@@ -379,6 +391,7 @@ impl JobRunner {
                     worker,
                     control,
                     handle,
+                    writer,
                 };
                 pool.install(|| todo.into_par_iter().map(|(spec, resume)| context.run_one(&spec, resume)).collect())
             })
@@ -472,6 +485,53 @@ struct RunContext<'a> {
     worker: String,
     control: RunControl,
     handle: tokio::runtime::Handle,
+    writer: GenerationWriter,
+}
+
+/// Group commit of the per-generation saves: GA threads hand their states to one writer task,
+/// which commits whatever has queued up meanwhile in one transaction (one disk flush) and then
+/// answers each thread. A thread still waits for its own state to be durable before it computes
+/// the next generation, so a crash loses at most the generation in flight.
+struct GenerationWriter {
+    requests: tokio::sync::mpsc::UnboundedSender<(GenerationSave, std::sync::mpsc::SyncSender<Result<Fenced, String>>)>,
+}
+
+impl GenerationWriter {
+    fn start(store: Arc<dyn Store>, worker: String, study_id: i64, handle: &tokio::runtime::Handle) -> Self {
+        let (requests, mut queue) = tokio::sync::mpsc::unbounded_channel::<(
+            GenerationSave,
+            std::sync::mpsc::SyncSender<Result<Fenced, String>>,
+        )>();
+        handle.spawn(async move {
+            while let Some(first) = queue.recv().await {
+                let mut batch = vec![first];
+                while let Ok(more) = queue.try_recv() {
+                    batch.push(more);
+                }
+                let (saves, replies): (Vec<GenerationSave>, Vec<_>) = batch.into_iter().unzip();
+                match store.save_generations(&worker, study_id, &saves, now_ms()).await {
+                    Ok(fenced) => {
+                        for (reply, f) in replies.into_iter().zip(fenced) {
+                            let _ = reply.send(Ok(f));
+                        }
+                    }
+                    Err(e) => {
+                        for reply in replies {
+                            let _ = reply.send(Err(e.to_string()));
+                        }
+                    }
+                }
+            }
+        });
+        Self { requests }
+    }
+
+    /// Save one state and wait until it is durable (called from a GA thread, not the runtime).
+    fn save(&self, save: GenerationSave) -> Result<Fenced, String> {
+        let (reply, answer) = std::sync::mpsc::sync_channel(1);
+        self.requests.send((save, reply)).map_err(|_| "the generation writer has stopped".to_string())?;
+        answer.recv().map_err(|_| "the generation writer has stopped".to_string())?
+    }
 }
 
 impl RunContext<'_> {
@@ -505,14 +565,7 @@ impl RunContext<'_> {
                     return Control::Stop;
                 }
             };
-            match self.block_on(self.store.save_generation(
-                &self.worker,
-                self.study_id,
-                index,
-                generation,
-                &json,
-                now_ms(),
-            )) {
+            match self.writer.save(GenerationSave { run_index: index, generation, ga_state_json: json }) {
                 Ok(Fenced::Written) => {
                     last_saved = Some(generation);
                     self.progress_event(self.progress.update(spec.index, generation, false));

@@ -165,3 +165,21 @@ async fn the_bundled_marker_inserts_once() {
     assert!(store.insert_trial_once("k", new()).await.unwrap().is_none());
     assert_eq!(store.list_trials().await.unwrap().len(), 1);
 }
+
+#[tokio::test]
+async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease() {
+    let (store, _, id) = store_with_study(3).await;
+    let lease = 1_000;
+    store.claim_job("w1", 10_000, lease).await.unwrap().unwrap();
+    let batch: Vec<GenerationSave> = (0..3)
+        .map(|i| GenerationSave { run_index: i, generation: i + 1, ga_state_json: format!("{{\"run\":{i}}}") })
+        .collect();
+    let fenced = store.save_generations("w1", id, &batch, 10_100).await.unwrap();
+    assert_eq!(fenced, vec![Fenced::Written; 3]);
+    let progress = store.get_study(id).await.unwrap().unwrap().progress;
+    assert_eq!(progress.generations_done, 1 + 2 + 3);
+    // After the lease has passed to another worker, the same batch writes nothing.
+    store.claim_job("w2", 12_000, lease).await.unwrap().unwrap();
+    let fenced = store.save_generations("w1", id, &batch, 12_100).await.unwrap();
+    assert_eq!(fenced, vec![Fenced::LeaseLost; 3]);
+}

@@ -291,6 +291,14 @@ pub struct ParameterQuery {
     pub study_id: Option<i64>,
 }
 
+/// One GA run's state after one of its generations.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GenerationSave {
+    pub run_index: i64,
+    pub generation: i64,
+    pub ga_state_json: String,
+}
+
 /// The service's storage.
 #[async_trait::async_trait]
 pub trait Store: Send + Sync + 'static {
@@ -342,7 +350,20 @@ pub trait Store: Send + Sync + 'static {
         generation: i64,
         ga_state_json: &str,
         now_ms: i64,
-    ) -> StoreResult<Fenced>;
+    ) -> StoreResult<Fenced> {
+        let save = GenerationSave { run_index, generation, ga_state_json: ga_state_json.to_string() };
+        Ok(self.save_generations(worker, study_id, std::slice::from_ref(&save), now_ms).await?[0])
+    }
+    /// Save the GA states of several runs of one study in one durable commit (group commit:
+    /// one disk flush for every run that finished a generation meanwhile). Each save is
+    /// fenced by the lease on its own; the results are in the order of `saves`.
+    async fn save_generations(
+        &self,
+        worker: &str,
+        study_id: i64,
+        saves: &[GenerationSave],
+        now_ms: i64,
+    ) -> StoreResult<Vec<Fenced>>;
     /// Record a run's result (status `done`).
     async fn finish_run(
         &self,

@@ -479,33 +479,38 @@ impl Store for SqliteStore {
         Ok(Fenced::Written)
     }
 
-    // One statement, fenced by the lease in its WHERE clause: atomic on its own, and the
-    // cheapest durable write there is (it runs after every generation of every GA run).
-    async fn save_generation(
+    // One transaction for the batch (one flush); each UPDATE fenced by the lease in its
+    // WHERE clause. It runs after every generation of every GA run, so it is kept to single
+    // statements.
+    async fn save_generations(
         &self,
         worker: &str,
         study_id: i64,
-        run_index: i64,
-        generation: i64,
-        ga_state_json: &str,
+        saves: &[GenerationSave],
         now_ms: i64,
-    ) -> StoreResult<Fenced> {
-        let done = sqlx::query(
-            "UPDATE ga_runs SET status = 'running', generation = ?, ga_state = ?, updated_at = ? \
-             WHERE study_id = ? AND run_index = ? AND status != 'done' AND EXISTS \
-               (SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?)",
-        )
-        .bind(generation)
-        .bind(ga_state_json)
-        .bind(now_ms)
-        .bind(study_id)
-        .bind(run_index)
-        .bind(study_id)
-        .bind(worker)
-        .bind(now_ms)
-        .execute(&self.pool)
-        .await?;
-        Ok(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost })
+    ) -> StoreResult<Vec<Fenced>> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let mut out = Vec::with_capacity(saves.len());
+        for save in saves {
+            let done = sqlx::query(
+                "UPDATE ga_runs SET status = 'running', generation = ?, ga_state = ?, updated_at = ? \
+                 WHERE study_id = ? AND run_index = ? AND status != 'done' AND EXISTS \
+                   (SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?)",
+            )
+            .bind(save.generation)
+            .bind(&save.ga_state_json)
+            .bind(now_ms)
+            .bind(study_id)
+            .bind(save.run_index)
+            .bind(study_id)
+            .bind(worker)
+            .bind(now_ms)
+            .execute(&mut *tx)
+            .await?;
+            out.push(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost });
+        }
+        tx.commit().await?;
+        Ok(out)
     }
 
     async fn finish_run(
