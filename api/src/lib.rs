@@ -8,10 +8,12 @@
 //! * [`events`] — live progress for SSE subscribers;
 //! * [`error`] — the one error type and JSON shape;
 //! * [`bundled`] — the bundled trial, embedded in the binary;
+//! * [`dashboard`] — the dashboard page and its assets, embedded in the binary;
 //! * [`server`] — configuration, start-up (migrations, bundled trial, access rules) and
 //!   graceful shutdown.
 
 pub mod bundled;
+pub mod dashboard;
 pub mod error;
 pub mod events;
 pub mod jobs;

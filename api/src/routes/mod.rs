@@ -29,6 +29,8 @@ use crate::server::AppState;
 pub fn router(state: AppState) -> Router {
     let max_body = state.config.max_body_bytes;
     Router::new()
+        .route("/", get(crate::dashboard::index))
+        .route("/assets/{*path}", get(crate::dashboard::asset))
         .route("/healthz", get(health::healthz))
         .route("/api/openapi.json", get(openapi::document))
         .route("/api/trials", get(trials::list).post(trials::create))
@@ -66,13 +68,15 @@ async fn method_not_allowed(request: Request) -> ApiError {
     ApiError::MethodNotAllowed(format!("{} is not allowed on {}", request.method(), request.uri().path()))
 }
 
-/// With a token configured, every request but `/healthz` needs `Authorization: Bearer
+/// With a token configured, every request but `/healthz` and the dashboard's static files needs `Authorization: Bearer
 /// <token>`; the comparison takes the same time wherever the first difference is.
 async fn require_token(State(state): State<AppState>, request: Request, next: Next) -> Response {
     let Some(token) = state.config.token.as_deref() else {
         return next.run(request).await;
     };
-    if request.uri().path() == "/healthz" {
+    // Health checks and the dashboard's static files (which hold no data: the page asks for
+    // the token and sends it with every API request) are open.
+    if request.uri().path() == "/healthz" || crate::dashboard::is_static_path(request.uri().path()) {
         return next.run(request).await;
     }
     let presented = request

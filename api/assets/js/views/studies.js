@@ -1,0 +1,165 @@
+// Studies: every study with its state and progress, kept live by each running study's event
+// stream, and the form that starts a new one.
+
+import { followEvents, get, post } from "../api.js";
+import { errorBox, fmtTime, h, label, stateBadge } from "../dom.js";
+
+const FILTERS = ["local", "matricial", "markovian", "complementary"];
+const TERMINAL = new Set(["completed", "failed", "cancelled"]);
+
+export async function render(root, _match, ctx) {
+  const [list, trials] = await Promise.all([get("/api/studies", ctx), get("/api/trials", ctx)]);
+  const trialNames = new Map(trials.map((t) => [t.id, t.name]));
+  const tbody = h("tbody");
+  const table = h(
+    "table",
+    { class: "data", dataset: { testid: "studies" } },
+    h("thead", {}, h("tr", {}, ["Id", "Trials", "Filters", "Calibrations", "GA", "Seed", "State", "Progress", "Started", "Finished", ""].map((t) => h("th", {}, t)))),
+    tbody,
+  );
+  const rows = new Map();
+  const addRow = (record, { prepend = false } = {}) => {
+    const row = studyRow(record, trialNames, ctx);
+    rows.set(record.id, row);
+    if (prepend) tbody.prepend(row.tr);
+    else tbody.append(row.tr);
+    if (!TERMINAL.has(record.state)) follow(record.id, row, ctx);
+  };
+  for (const record of [...list].sort((a, b) => b.id - a.id)) addRow(record);
+
+  root.append(
+    h("h1", {}, "Studies"),
+    h("p", { class: "lead" }, "A study tunes each filter × calibration × optimisation start with the GA and validates the tuned filters on the other half of the trial. Running studies update live."),
+    h("div", { class: "table-wrap" }, table),
+    newStudyForm(trials, ctx, (record) => addRow(record, { prepend: true })),
+  );
+}
+
+function configOf(record) {
+  return record.config || {};
+}
+
+function studyRow(record, trialNames, ctx) {
+  const config = configOf(record);
+  const ga = config.ga || {};
+  const progress = h("progress", { max: 1, value: 0 });
+  const progressText = h("span", { class: "small muted" });
+  const stateCell = h("td");
+  const startedCell = h("td", { class: "small" });
+  const finishedCell = h("td", { class: "small" });
+  const errorCell = h("div", { class: "small bad" });
+  const actions = h("td");
+  const tr = h(
+    "tr",
+    { dataset: { studyId: record.id } },
+    h("td", { class: "num" }, h("a", { href: `#/studies/${record.id}` }, record.id)),
+    h("td", {}, record.trial_ids.map((id) => trialNames.get(id) || `#${id}`).join(", ")),
+    h("td", {}, (config.filters || []).map(label).join(", ")),
+    h("td", {}, (config.calibrations || []).join(", ") || "all"),
+    h("td", { class: "small" }, `${ga.population ?? "?"} × ${ga.generations ?? "?"}`),
+    h("td", { class: "num" }, config.seed ?? ""),
+    stateCell,
+    h("td", { class: "nowrap" }, progress, " ", progressText, errorCell),
+    startedCell,
+    finishedCell,
+    actions,
+  );
+  const row = {
+    tr,
+    update(status) {
+      const state = status.state || record.state;
+      stateCell.replaceChildren(stateBadge(state));
+      const p = status.progress || record.progress;
+      if (p) {
+        progress.max = Math.max(1, p.generations_total);
+        progress.value = state === "completed" ? progress.max : p.generations_done;
+        progressText.textContent = `${p.ga_runs_done}/${p.ga_runs_total} GA runs`;
+      }
+      if (status.error) errorCell.textContent = status.error;
+      if (status.started_at) startedCell.textContent = fmtTime(status.started_at);
+      if (status.finished_at) finishedCell.textContent = fmtTime(status.finished_at);
+      actions.replaceChildren(
+        state === "completed"
+          ? h("a", { href: `#/studies/${record.id}/table1` }, "Table 1")
+          : TERMINAL.has(state)
+            ? ""
+            : h("button", { class: "secondary", type: "button", onclick: () => post(`/api/studies/${record.id}/cancel`).catch(() => {}) }, "Cancel"),
+      );
+    },
+  };
+  row.update(record);
+  return row;
+}
+
+/** Keep a row current from the study's event stream; on the end event, fetch the final record. */
+async function follow(id, row, ctx) {
+  try {
+    await followEvents(
+      id,
+      (name, data) => {
+        row.update(data);
+        if (TERMINAL.has(name)) get(`/api/studies/${id}`, ctx).then((r) => row.update(r), () => {});
+      },
+      ctx.signal,
+    );
+  } catch (error) {
+    if (error.name !== "AbortError") row.update({ error: `live progress lost: ${error.message}` });
+  }
+}
+
+function newStudyForm(trials, ctx, onCreated) {
+  const status = h("div");
+  const trialSelect = h("select", { name: "trial" }, trials.map((t) => h("option", { value: t.id }, `${t.id}: ${t.name}`)));
+  const calibrations = h("fieldset", {}, h("legend", {}, "Calibrations"));
+  const fillCalibrations = () => {
+    const trial = trials.find((t) => String(t.id) === trialSelect.value);
+    calibrations.replaceChildren(h("legend", {}, "Calibrations"));
+    for (const c of (trial && trial.summary.calibrations) || []) {
+      calibrations.append(h("label", { title: c.protocol }, h("input", { type: "checkbox", name: "calibrations", value: c.name, checked: true }), c.name));
+    }
+  };
+  trialSelect.addEventListener("change", fillCalibrations);
+  fillCalibrations();
+  const number = (name, value, min) => h("label", {}, name, h("input", { type: "number", name, value, min, step: 1, required: true }));
+  const form = h(
+    "form",
+    {
+      class: "card inline",
+      dataset: { testid: "new-study" },
+      onsubmit: async (e) => {
+        e.preventDefault();
+        status.replaceChildren();
+        const data = new FormData(form);
+        const body = {
+          trials: [Number(data.get("trial"))],
+          filters: data.getAll("filters"),
+          calibrations: data.getAll("calibrations"),
+          population: Number(data.get("population")),
+          generations: Number(data.get("generations")),
+          seed: Number(data.get("seed")),
+          initialisation: data.get("initialisation"),
+        };
+        const button = form.querySelector("button");
+        button.disabled = true;
+        try {
+          const created = await post("/api/studies", body, ctx);
+          onCreated(created.study);
+          status.append(h("p", { class: "small" }, `Study ${created.id} queued.`));
+        } catch (error) {
+          if (error.name !== "AbortError") status.append(errorBox(error));
+        } finally {
+          button.disabled = false;
+        }
+      },
+    },
+    h("label", {}, "Trial", trialSelect),
+    h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f) => h("label", {}, h("input", { type: "checkbox", name: "filters", value: f, checked: f !== "complementary" }), label(f)))),
+    calibrations,
+    number("population", 60, 4),
+    number("generations", 60, 1),
+    number("seed", 1, 0),
+    h("label", {}, "Initialisation", h("select", { name: "initialisation" }, h("option", { value: "cold" }, "cold (paper)"), h("option", { value: "warm" }, "warm"))),
+    h("button", { type: "submit" }, "Start study"),
+  );
+  return h("div", {}, h("h2", {}, "Start a study"), form, status);
+}
