@@ -32,17 +32,19 @@ pub fn files() -> BTreeMap<String, Vec<u8>> {
     FILES.iter().map(|(name, bytes)| (name.to_string(), bytes.to_vec())).collect()
 }
 
+/// The bundled trial, imported from the embedded files like an upload.
+pub fn trial() -> optimizer::trial::Trial {
+    crate::routes::trials::import_uploaded(MANIFEST_NAME, MANIFEST, &files())
+        .expect("the bundled trial is valid (checked by the test suite)")
+}
+
 /// Insert the bundled trial unless this database already had it (even if since deleted).
 /// Returns the new record when it was inserted now.
 pub async fn load_once(store: &dyn Store) -> StoreResult<Option<TrialRecord>> {
     // Import parses and resamples the whole recording: CPU work, off the async runtime.
-    let new = tokio::task::spawn_blocking(|| {
-        let trial = crate::routes::trials::import_uploaded(MANIFEST_NAME, MANIFEST, &files())
-            .expect("the bundled trial is valid (checked by the test suite)");
-        crate::routes::trials::new_trial(&trial, "bundled")
-    })
-    .await
-    .map_err(|e| crate::store::StoreError::Corrupt(format!("importing the bundled trial panicked: {e}")))?
-    .map_err(|e| crate::store::StoreError::Corrupt(format!("serialising the bundled trial: {e}")))?;
+    let new = tokio::task::spawn_blocking(|| crate::routes::trials::new_trial(&trial(), "bundled"))
+        .await
+        .map_err(|e| crate::store::StoreError::Corrupt(format!("importing the bundled trial panicked: {e}")))?
+        .map_err(|e| crate::store::StoreError::Corrupt(format!("serialising the bundled trial: {e}")))?;
     store.insert_trial_once(LOADED_KEY, new).await
 }

@@ -18,7 +18,7 @@ use optimizer::trial::import::{ImportOptions, import_dir};
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
-    /// Trial directory to measure on (default: the bundled trial).
+    /// Trial directory to measure on (default: the bundled trial, embedded in the binary).
     #[arg(long)]
     pub trial: Option<PathBuf>,
     /// Seconds of measurement per filter and mode.
@@ -39,10 +39,6 @@ fn target(kind: FilterKind) -> Option<f64> {
     }
 }
 
-pub fn default_trial_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("datasets/bundled-walk")
-}
-
 /// Repeat `work` (which returns the evaluations it did) for at least `seconds`.
 fn rate(seconds: f64, mut work: impl FnMut() -> usize) -> f64 {
     work(); // warm caches and the instruction-set dispatch
@@ -55,8 +51,12 @@ fn rate(seconds: f64, mut work: impl FnMut() -> usize) -> f64 {
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
-    let dir = args.trial.clone().unwrap_or_else(default_trial_dir);
-    let trial = import_dir(&dir, &ImportOptions::default()).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+    let trial = match &args.trial {
+        Some(dir) => {
+            import_dir(dir, &ImportOptions::default()).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?
+        }
+        None => api::bundled::trial(),
+    };
     let config = StudyConfig::default();
     let calibration = trial.calibration_names().into_iter().next().context("the trial has no calibration")?;
     let study = Study::new(vec![trial], StudyConfig { calibrations: vec![calibration.clone()], ..config.clone() })
