@@ -90,16 +90,24 @@ function parameterRows(sets, segmentsOf, segment) {
 }
 
 function rowsTable(rows, showStudy) {
+  // Only the columns some row has a value for (κ only for the complementary filter, σ²e
+  // only for the Markovian one, p_θ only when it was tuned).
+  const has = (key) => rows.some(({ seg, values }) => seg[key] !== undefined || values[key] !== undefined);
+  const columns = COLUMNS.filter(([key]) => has(key));
+  const showJoints = has("sigma2_e");
+  const showPTheta = has("p_theta");
   const head = [
-    ...(showStudy ? ["Study", "Trial"] : []),
-    "Filter", "Calibration", "Start", "Segment",
-    ...COLUMNS.map(([, title]) => title),
-    "σ²e per joint (deg²)", "p_θ", "Training RMSE (deg)",
+    ...(showStudy ? [["Study", ""], ["Trial", ""]] : []),
+    ["Filter", ""], ["Calibration", ""], ["Start", "num"], ["Segment", ""],
+    ...columns.map(([, title]) => [title, "num"]),
+    ...(showJoints ? [["σ²e per joint (deg²)", "num"]] : []),
+    ...(showPTheta ? [["p_θ", "num"]] : []),
+    ["Training RMSE (deg)", "num"],
   ];
   return h(
     "table",
     { class: "data", dataset: { testid: "parameters" } },
-    h("thead", {}, h("tr", {}, head.map((t) => h("th", { class: t.includes("(") || t === "κ" || t === "p_θ" ? "num" : "" }, t)))),
+    h("thead", {}, h("tr", {}, head.map(([t, cls]) => h("th", { class: cls }, t)))),
     h(
       "tbody",
       {},
@@ -107,7 +115,7 @@ function rowsTable(rows, showStudy) {
       rows.map(({ set, name, seg, values }) => {
         const onBound = (key) => set.at_bounds.includes(`${name}.${key}`) || set.at_bounds.includes(key);
         const cell = (key) => {
-          const v = seg[key] ?? (key === "zeta" ? values.zeta : undefined);
+          const v = seg[key] ?? values[key];
           if (v === undefined) return h("td", { class: "num muted" }, "–");
           return h("td", { class: "num", title: onBound(key) ? "on a bound of the search space" : null }, fmtParam(v), onBound(key) ? h("span", { class: "flag" }, " ⚑") : null);
         };
@@ -116,14 +124,14 @@ function rowsTable(rows, showStudy) {
           "tr",
           { dataset: { filter: set.filter, calibration: set.calibration, segment: name, study: set.study_id } },
           showStudy ? h("td", { class: "num" }, h("a", { href: `#/studies/${set.study_id}/parameters` }, set.study_id)) : null,
-          showStudy ? h("td", {}, set.trial) : null,
+          showStudy ? h("td", { class: "nowrap" }, set.trial) : null,
           h("td", {}, label(set.filter)),
           h("td", {}, set.calibration),
           h("td", { class: "num" }, set.start + 1),
           h("td", {}, name),
-          COLUMNS.map(([key]) => cell(key)),
-          h("td", { class: "num small" }, joints),
-          h("td", { class: "num" }, values.p_theta === undefined ? "–" : fmtParam(values.p_theta)),
+          columns.map(([key]) => cell(key)),
+          showJoints ? h("td", { class: "num small" }, joints) : null,
+          showPTheta ? h("td", { class: "num" }, values.p_theta === undefined ? "–" : fmtParam(values.p_theta)) : null,
           h("td", { class: "num" }, fmt(set.training_rmse_deg, 3)),
         );
       }),

@@ -1,0 +1,922 @@
+#!/usr/bin/env node
+// The kftune dashboard in a real browser: playwright-core driving Debian's headless Chromium.
+//
+//   node tests/browser/dashboard.mjs --base http://127.0.0.1:PORT --study ID --trial ID --screenshots DIR
+//
+// --base is the server root of a running `kftune serve`, --study a completed study on it,
+// --trial the trial the new-study form uses. The script visits every view of the dashboard,
+// checks the DOM contract (docs of the contract: the `data-*` attributes read below) against
+// the API's own numbers, starts a study from the form and watches its progress arrive live,
+// and saves one full-page screenshot per view into DIR. Any console error or uncaught page
+// error fails the run. Exit status 0 when every check passed, 1 otherwise (each failure listed).
+//
+// Optional: --chromium PATH (default $CHROMIUM or /usr/bin/chromium), --headed.
+
+import { mkdirSync } from 'node:fs';
+import { join, resolve } from 'node:path';
+import { parseArgs } from 'node:util';
+import { chromium } from 'playwright-core';
+
+// ---------------------------------------------------------------------------------------------
+// Arguments and limits
+
+const USAGE = 'usage: node dashboard.mjs --base URL --study ID --trial ID --screenshots DIR [--chromium PATH] [--headed]';
+let args;
+try {
+  args = parseArgs({
+    options: {
+      base: { type: 'string' },
+      study: { type: 'string' },
+      trial: { type: 'string' },
+      screenshots: { type: 'string' },
+      chromium: { type: 'string', default: process.env.CHROMIUM || '/usr/bin/chromium' },
+      headed: { type: 'boolean', default: false },
+      help: { type: 'boolean', short: 'h', default: false },
+    },
+    strict: true,
+  }).values;
+} catch (e) {
+  console.error(`${e.message}\n${USAGE}`);
+  process.exit(2);
+}
+if (args.help) {
+  console.log(USAGE);
+  process.exit(0);
+}
+for (const name of ['base', 'study', 'trial', 'screenshots']) {
+  if (!args[name]) {
+    console.error(`missing --${name}\n${USAGE}`);
+    process.exit(2);
+  }
+}
+const BASE = args.base.replace(/\/+$/, '');
+const STUDY = String(Number(args.study));
+const TRIAL = String(Number(args.trial));
+const SHOTS = resolve(args.screenshots);
+if (STUDY === 'NaN' || TRIAL === 'NaN') {
+  console.error(`--study and --trial must be ids (numbers)\n${USAGE}`);
+  process.exit(2);
+}
+
+const VIEW_TIMEOUT = 30_000; // a view loading its data and rendering
+const PLOT_TIMEOUT = 20_000; // a canvas getting painted
+const SETTLE_TIMEOUT = 8_000; // chart animations coming to rest before a screenshot
+const ROW_TIMEOUT = 20_000; // the submitted study's row appearing
+const LIVE_TIMEOUT = 60_000; // the submitted study completing
+const TOTAL_TIMEOUT = 420_000; // the whole run, a backstop
+
+// The study the form starts: long enough to be seen running.
+const LIVE_STUDY = { filters: ['local'], calibrations: ['cal1', 'cal3'], population: 16, generations: 40, seed: 5 };
+
+// ---------------------------------------------------------------------------------------------
+// Reporting
+
+const failures = [];
+const notes = [];
+const screenshots = [];
+let current = 'start';
+
+function ok(message) {
+  console.log(`  ok    ${message}`);
+}
+function fail(message) {
+  failures.push(`[${current}] ${message}`);
+  console.log(`  FAIL  ${message}`);
+}
+function note(message) {
+  notes.push(`[${current}] ${message}`);
+  console.log(`  note  ${message}`);
+}
+function check(condition, message, detail = '') {
+  if (condition) ok(message);
+  else fail(detail ? `${message}: ${detail}` : message);
+  return condition;
+}
+/** A Playwright error's first lines (its call log is long). */
+function brief(error) {
+  return String(error?.message ?? error).split('\n').filter((l) => l.trim()).slice(0, 4).join(' | ');
+}
+function show(value) {
+  const text = JSON.stringify(value) ?? String(value);
+  return text.length > 400 ? `${text.slice(0, 400)}…` : text;
+}
+
+const watchdog = setTimeout(() => {
+  console.log(`\nFAILED: the run did not finish within ${TOTAL_TIMEOUT / 1000} s (at: ${current})`);
+  for (const f of failures) console.log(`  - ${f}`);
+  process.exit(1);
+}, TOTAL_TIMEOUT);
+watchdog.unref();
+
+// ---------------------------------------------------------------------------------------------
+// The API, read directly (the numbers the dashboard must show)
+
+async function api(path) {
+  const response = await fetch(`${BASE}${path}`);
+  const text = await response.text();
+  if (!response.ok) throw new Error(`GET ${path}: HTTP ${response.status} ${text.slice(0, 300)}`);
+  return JSON.parse(text);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Helpers installed in every document before the dashboard's own scripts
+
+function pageHelpers() {
+  const visible = (el) => !!el && (typeof el.checkVisibility === 'function' ? el.checkVisibility() : el.offsetParent !== null);
+  const kf = {
+    visible,
+    /** Visible elements matching `selector` (views may keep hidden siblings in the DOM). */
+    all(selector, root = document) {
+      return [...root.querySelectorAll(selector)].filter(visible);
+    },
+    one(selector, root = document) {
+      return kf.all(selector, root)[0] ?? null;
+    },
+    /** The text of a visible error element, not counting one left over from the previous view. */
+    errorText() {
+      const stale = kf.stale;
+      if (stale && (!stale.el.isConnected || !visible(stale.el) || stale.el.textContent !== stale.text)) kf.stale = null;
+      const el = kf.all('[data-testid="error"]').find((e) => e !== kf.stale?.el);
+      return el ? el.textContent.trim() || '(an empty error element)' : null;
+    },
+    /** Before navigating: an error shown now belongs to the view being left. */
+    markStale() {
+      const el = kf.one('[data-testid="error"]');
+      kf.stale = el ? { el, text: el.textContent } : null;
+    },
+    /** Whether `view` finished loading, or the error it shows. */
+    viewState(view) {
+      const error = kf.errorText();
+      if (error !== null) return { error };
+      const b = document.body;
+      if (b && b.dataset.view === view && b.dataset.ready === 'true') return { ready: true };
+      return null;
+    },
+    canvasInfo(canvas) {
+      const info = { width: canvas.width, height: canvas.height, painted: false };
+      if (!canvas.width || !canvas.height) return info;
+      const ctx = canvas.getContext('2d');
+      if (!ctx) return { ...info, error: 'no 2d context' };
+      const data = ctx.getImageData(0, 0, canvas.width, canvas.height).data;
+      for (let i = 3; i < data.length; i += 4) {
+        if (data[i] !== 0) {
+          info.painted = true;
+          break;
+        }
+      }
+      return info;
+    },
+    /** The canvases of the plot `name`: found, sized and painted. */
+    plot(name) {
+      const host = kf.one(`[data-plot="${name}"]`);
+      if (!host) return { found: false, canvases: [] };
+      const canvases = host instanceof HTMLCanvasElement ? [host] : [...host.querySelectorAll('canvas')];
+      return { found: true, canvases: canvases.map((c) => kf.canvasInfo(c)) };
+    },
+    plotReady(name) {
+      const p = kf.plot(name);
+      return p.found && p.canvases.length > 0 && p.canvases.every((c) => c.painted) ? p : null;
+    },
+    /** A cheap fingerprint of what every visible canvas shows. */
+    signature() {
+      return kf
+        .all('canvas')
+        .map((c) => {
+          if (!c.width || !c.height) return `${c.width}x${c.height}`;
+          return `${c.width}x${c.height}:${c.toDataURL()}`;
+        })
+        .join('|');
+    },
+    /** True once the canvases look the same on two polls in a row (animations over). */
+    settled() {
+      const s = kf.signature();
+      const same = s === kf._lastSignature;
+      kf._lastSignature = s;
+      return same;
+    },
+  };
+  window.__kf = kf;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Browser
+
+mkdirSync(SHOTS, { recursive: true });
+console.log(`kftune dashboard, in ${args.chromium}`);
+console.log(`  base ${BASE}, study ${STUDY}, trial ${TRIAL}, screenshots ${SHOTS}`);
+
+let browser;
+let page;
+let loads = 0;
+const consoleErrors = [];
+const pageErrors = [];
+
+async function launch() {
+  browser = await chromium.launch({
+    executablePath: args.chromium,
+    headless: !args.headed,
+    args: ['--no-sandbox'],
+    timeout: 60_000,
+  });
+  const context = await browser.newContext({ viewport: { width: 1280, height: 900 }, deviceScaleFactor: 1 });
+  await context.addInitScript(pageHelpers);
+  page = await context.newPage();
+  page.setDefaultTimeout(VIEW_TIMEOUT);
+  page.on('console', (message) => {
+    if (message.type() !== 'error') return;
+    const where = message.location();
+    let at = where?.url ? ` (${where.url}:${where.lineNumber})` : '';
+    if (/\/favicon\.ico\b/.test(where?.url ?? '')) at += ' — declare an icon, e.g. <link rel="icon" href="data:,">';
+    consoleErrors.push(`[${current}] console error: ${message.text()}${at}`);
+    console.log(`  !     console error: ${message.text()}${at}`);
+  });
+  page.on('pageerror', (error) => {
+    pageErrors.push(`[${current}] page error: ${brief(error)}`);
+    console.log(`  !     page error: ${brief(error)}`);
+  });
+  page.on('load', () => loads++);
+  console.log(`  browser ${browser.version()}`);
+}
+
+let opened = false;
+
+/** Go to `route` (`/#/…`) and wait until the view named `view` is ready. */
+async function open(route, view) {
+  const hash = route.slice(route.indexOf('#'));
+  if (!opened) {
+    const response = await page.goto(`${BASE}/${hash}`, { waitUntil: 'domcontentloaded', timeout: VIEW_TIMEOUT });
+    if (!response?.ok()) {
+      throw new Fatal(`GET ${BASE}/ answered HTTP ${response?.status()}: the dashboard is not served there`);
+    }
+    opened = true;
+  } else {
+    await page.evaluate((h) => {
+      window.__kf.markStale();
+      location.hash = h;
+    }, hash);
+  }
+  let state;
+  try {
+    state = await (
+      await page.waitForFunction((v) => window.__kf?.viewState(v), view, { timeout: VIEW_TIMEOUT, polling: 50 })
+    ).jsonValue();
+  } catch (e) {
+    const body = await page
+      .evaluate(() => ({ view: document.body?.dataset.view, ready: document.body?.dataset.ready, hash: location.hash }))
+      .catch(() => ({}));
+    throw new Error(
+      `${hash}: view "${view}" not ready within ${VIEW_TIMEOUT / 1000} s ` +
+        `(body data-view=${show(body.view)} data-ready=${show(body.ready)}, location ${body.hash}): ${brief(e)}`,
+    );
+  }
+  if (state.error) throw new Error(`${hash}: the view shows an error: ${state.error}`);
+  ok(`${hash} ready (data-view="${view}")`);
+}
+
+/** Wait for the plot `name` to have painted, non-empty canvases. */
+async function expectPlot(name) {
+  try {
+    const p = await (
+      await page.waitForFunction((n) => window.__kf.plotReady(n), name, { timeout: PLOT_TIMEOUT, polling: 100 })
+    ).jsonValue();
+    ok(`plot "${name}": ${p.canvases.map((c) => `${c.width}×${c.height}`).join(', ')} canvas(es), painted`);
+    return true;
+  } catch (e) {
+    const p = await page.evaluate((n) => window.__kf.plot(n), name).catch(() => null);
+    if (!p?.found) fail(`plot "${name}": no visible [data-plot="${name}"] element`);
+    else if (!p.canvases.length) fail(`plot "${name}": no <canvas> inside [data-plot="${name}"]`);
+    else fail(`plot "${name}": canvas(es) empty after ${PLOT_TIMEOUT / 1000} s: ${show(p.canvases)}`);
+    return false;
+  }
+}
+
+/**
+ * Let chart animations finish, then save a screenshot as NAME.png: the full page, or with
+ * `{ fullPage: false }` the viewport only (for long tables, whose full pages run to megabytes).
+ */
+async function screenshot(name, { fullPage = true } = {}) {
+  try {
+    await page.evaluate(() => {
+      window.__kf._lastSignature = undefined;
+    });
+    await page.waitForFunction(() => window.__kf.settled(), null, { timeout: SETTLE_TIMEOUT, polling: 250 });
+  } catch {
+    note(`charts still changing after ${SETTLE_TIMEOUT / 1000} s; screenshot taken anyway`);
+  }
+  const path = join(SHOTS, `${name}.png`);
+  try {
+    await page.screenshot({ path, fullPage });
+    screenshots.push(path);
+    ok(`screenshot ${path}`);
+  } catch (e) {
+    fail(`screenshot ${name}.png: ${brief(e)}`);
+  }
+}
+
+/** A failure after which checking the other views makes no sense. */
+class Fatal extends Error {}
+
+async function view(name, fn, shot = name) {
+  current = name;
+  console.log(`\n== ${name}`);
+  try {
+    await fn();
+  } catch (e) {
+    if (e instanceof Fatal) throw e;
+    fail(brief(e));
+    // Still show what the page looked like.
+    if (page && !screenshots.some((p) => p.endsWith(`/${shot}.png`))) await screenshot(shot).catch(() => {});
+  }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The views
+
+async function trialsView() {
+  const trials = await api('/api/trials');
+  await open('/#/trials', 'trials');
+  const ids = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="trials"]');
+    return table ? [...table.querySelectorAll('tr[data-trial-id]')].map((tr) => tr.dataset.trialId) : null;
+  });
+  if (check(ids !== null, 'table[data-testid="trials"]')) {
+    const expected = trials.map((t) => String(t.id));
+    check(ids.includes(TRIAL), `a row tr[data-trial-id="${TRIAL}"]`, `rows: ${show(ids)}`);
+    check(
+      sameSet(ids, expected),
+      `one row per trial (${expected.length})`,
+      `rows ${show(ids)}, API trials ${show(expected)}`,
+    );
+  }
+  await screenshot('trials');
+}
+
+async function studiesView() {
+  const studies = await api('/api/studies');
+  await open('/#/studies', 'studies');
+  const rows = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="studies"]');
+    if (!table) return null;
+    return [...table.querySelectorAll('tr[data-study-id]')].map((tr) => {
+      const progress = tr.querySelector('progress');
+      return {
+        id: tr.dataset.studyId,
+        state: tr.querySelector('[data-testid="state"]')?.textContent.trim() ?? null,
+        progress: progress ? { value: progress.value, max: progress.max } : null,
+      };
+    });
+  });
+  if (check(rows !== null, 'table[data-testid="studies"]')) {
+    check(
+      sameSet(
+        rows.map((r) => r.id),
+        studies.map((s) => String(s.id)),
+      ),
+      `one row per study (${studies.length})`,
+      `rows ${show(rows.map((r) => r.id))}, API ${show(studies.map((s) => s.id))}`,
+    );
+    const states = ['queued', 'running', 'completed', 'failed', 'cancelled'];
+    const bad = rows.filter((r) => !states.includes(r.state));
+    check(!bad.length, 'every row has a [data-testid="state"] of queued|running|completed|failed|cancelled', show(bad));
+    const noProgress = rows.filter((r) => !r.progress);
+    check(!noProgress.length, 'every row has a <progress>', `rows without: ${show(noProgress.map((r) => r.id))}`);
+    for (const s of studies.filter((s) => ['completed', 'failed', 'cancelled'].includes(s.state))) {
+      const row = rows.find((r) => r.id === String(s.id));
+      if (row) check(row.state === s.state, `study ${s.id} shows state "${s.state}"`, `shows ${show(row.state)}`);
+    }
+    const mine = rows.find((r) => r.id === STUDY);
+    if (check(!!mine, `a row tr[data-study-id="${STUDY}"]`) && mine.progress) {
+      const { value, max } = mine.progress;
+      check(max > 0 && value === max, `completed study ${STUDY}'s progress is full`, `${value}/${max}`);
+    }
+  }
+  const form = await page.evaluate(() => !!window.__kf.one('form[data-testid="new-study"]'));
+  check(form, 'form[data-testid="new-study"]');
+  await screenshot('studies');
+}
+
+async function table1View() {
+  const results = await api(`/api/studies/${STUDY}/results`);
+  const table1 = results.table1;
+  await open(`/#/studies/${STUDY}/table1`, 'table1');
+  const page1 = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="table1"]');
+    if (!table) return null;
+    const cells = [...table.querySelectorAll('td[data-value]')].map((td) => ({
+      row: td.dataset.row ?? null,
+      method: td.dataset.method ?? null,
+      column: td.dataset.column ?? null,
+      value: td.dataset.value,
+      text: td.textContent.trim(),
+      title: td.getAttribute('title'),
+    }));
+    const csv = window.__kf.one('a[data-testid="csv"]');
+    return { cells, csv: csv ? csv.getAttribute('href') : null };
+  });
+  if (!check(page1 !== null, 'table[data-testid="table1"]')) {
+    await screenshot('table1');
+    return;
+  }
+  compareTable1(table1, page1.cells);
+
+  if (check(page1.csv !== null, 'a[data-testid="csv"]')) {
+    const href = new URL(page1.csv, `${BASE}/`);
+    const wanted = `/api/studies/${STUDY}/results`;
+    const format = href.searchParams.get('format');
+    if (check(href.pathname === wanted && format === 'csv', `CSV link points to ${wanted}?format=csv`, page1.csv)) {
+      const response = await fetch(href);
+      const body = await response.text();
+      check(
+        response.ok && body.trim().split('\n').length > 1,
+        'the CSV link downloads rows',
+        `HTTP ${response.status}, ${body.length} bytes`,
+      );
+    }
+  }
+  await screenshot('table1');
+}
+
+/**
+ * Table 1 of the API is {columns: [{method, calibration, group}], rows: [{label, cells: [{mean, sd}]}]}
+ * (rows: the segments, `mean`, `accel use`; columns: every method × calibration, `cells[i]` under
+ * `columns[i]`). A cell of the page is td[data-row=LABEL][data-column="METHOD/CALIBRATION"][data-value=MEAN]
+ * (or, equivalently, td[data-row=LABEL][data-method=METHOD][data-column=CALIBRATION][data-value=MEAN]);
+ * a cell the API has no number for (null: NaN in the study) has no data-value.
+ */
+function cellKey(c) {
+  if (c.row === null || c.column === null) return null;
+  if (c.method !== null) return { row: c.row, method: c.method, calibration: c.column };
+  const slash = c.column.indexOf('/');
+  if (slash < 0) return null;
+  return { row: c.row, method: c.column.slice(0, slash), calibration: c.column.slice(slash + 1) };
+}
+
+function compareTable1(table1, cells) {
+  if (!table1 || !Array.isArray(table1.columns) || !Array.isArray(table1.rows)) {
+    fail(`the API's table1 does not have the expected {columns, rows} shape: ${show(table1)}`);
+    return;
+  }
+  const key = (row, method, column) => JSON.stringify([row, method, column]);
+  const expected = new Map();
+  for (const row of table1.rows) {
+    row.cells.forEach((cell, i) => {
+      const col = table1.columns[i];
+      if (typeof cell.mean === 'number') {
+        expected.set(key(row.label, col.method, col.calibration), { mean: cell.mean, sd: cell.sd, row: row.label });
+      }
+    });
+  }
+  const seen = new Map();
+  const problems = [];
+  const unkeyed = cells.filter((c) => cellKey(c) === null);
+  if (unkeyed.length) {
+    problems.push(
+      `${unkeyed.length} td[data-value] without data-row and data-column="METHOD/CALIBRATION" ` +
+        `(or data-method and data-column="CALIBRATION"), e.g. ${show(unkeyed[0])}`,
+    );
+  }
+  for (const c of cells) {
+    const ck = cellKey(c);
+    if (ck === null) continue;
+    const k = key(ck.row, ck.method, ck.calibration);
+    const where = `row ${show(ck.row)}, column ${show(`${ck.method}/${ck.calibration}`)}`;
+    if (seen.has(k)) {
+      problems.push(`two cells for ${where}`);
+      continue;
+    }
+    seen.set(k, c);
+    const want = expected.get(k);
+    if (!want) {
+      problems.push(`a cell the API has no number for: ${where} (data-value ${show(c.value)})`);
+      continue;
+    }
+    const value = Number(c.value);
+    if (c.value.trim() === '' || value !== want.mean) {
+      problems.push(`${where}: data-value ${show(c.value)} is not the API's ${want.mean}`);
+    }
+    if (c.text !== want.mean.toFixed(2)) {
+      problems.push(`${where}: text ${show(c.text)}, expected ${show(want.mean.toFixed(2))}`);
+    }
+    if (c.title !== null && !c.title.startsWith('SD ')) {
+      problems.push(`${where}: title ${show(c.title)} does not start with "SD "`);
+    }
+    // Every RMSE cell has an SD (the `accel use` row's SD is a placeholder 0).
+    if (want.row !== 'accel use' && typeof want.sd === 'number' && c.title === null) {
+      problems.push(`${where}: no title "SD …" (the API's SD is ${want.sd})`);
+    }
+  }
+  const absent = [...expected.keys()].filter((k) => !seen.has(k));
+  if (absent.length) {
+    problems.push(
+      `${absent.length} API number(s) without a cell, e.g. ${absent
+        .slice(0, 3)
+        .map((k) => JSON.parse(k).join('/'))
+        .join(', ')}`,
+    );
+  }
+  const shown = problems.slice(0, 12);
+  if (problems.length > shown.length) shown.push(`… and ${problems.length - shown.length} more`);
+  check(
+    !problems.length && cells.length === expected.size,
+    `Table 1: ${cells.length} cells, the API's ${expected.size} numbers (${table1.rows.length} rows × ${table1.columns.length} columns), every data-value and text exact`,
+    shown.join('; '),
+  );
+}
+
+async function studyParametersView() {
+  await open(`/#/studies/${STUDY}/parameters`, 'study-parameters');
+  const rows = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="parameters"]');
+    return table ? table.querySelectorAll('tbody tr').length : null;
+  });
+  if (check(rows !== null, 'table[data-testid="parameters"]')) check(rows > 0, `parameter rows (${rows})`);
+  await screenshot('study-parameters', { fullPage: false });
+}
+
+async function tracesView() {
+  await open(`/#/studies/${STUDY}/traces`, 'traces');
+  const selects = await page.evaluate(() =>
+    Object.fromEntries(
+      ['filter', 'calibration', 'segment', 'opt_start', 'val_start'].map((name) => {
+        const s = window.__kf.one(`select[name="${name}"]`);
+        return [name, s ? { value: s.value, options: [...s.options].map((o) => o.value) } : null];
+      }),
+    ),
+  );
+  for (const [name, s] of Object.entries(selects)) {
+    check(s !== null && s.options.length > 0, `select[name="${name}"] with options`, s ? 'no options' : 'missing');
+  }
+  await expectPlot('traces');
+  await screenshot('traces');
+
+  const segment = selects.segment;
+  const other = segment?.options.find((v) => v !== segment.value && v !== '');
+  if (!other) {
+    fail(`select[name="segment"] has no other segment to switch to: ${show(segment)}`);
+    return;
+  }
+  // Mark what is drawn now, change the segment, and wait for a redraw that is not empty.
+  await page.evaluate(() => {
+    const kf = window.__kf;
+    kf.before = kf.signature();
+    for (const c of document.querySelectorAll('[data-plot="traces"] canvas')) c.__kfOld = true;
+  });
+  await page.locator('select[name="segment"]:visible').first().selectOption(other);
+  try {
+    await page.waitForFunction(
+      () => {
+        const kf = window.__kf;
+        if (document.body.dataset.ready !== 'true') return false;
+        const canvases = kf.all('[data-plot="traces"] canvas');
+        const redrawn = canvases.some((c) => !c.__kfOld) || kf.signature() !== kf.before;
+        return redrawn && kf.plotReady('traces');
+      },
+      null,
+      { timeout: PLOT_TIMEOUT, polling: 100 },
+    );
+    ok(`segment ${show(segment.value)} → ${show(other)}: the traces plot re-rendered, not empty`);
+  } catch (e) {
+    const p = await page.evaluate(() => window.__kf.plot('traces')).catch(() => null);
+    fail(`segment ${show(segment.value)} → ${show(other)}: no non-empty re-render within ${PLOT_TIMEOUT / 1000} s (${show(p)})`);
+  }
+  const error = await page.evaluate(() => window.__kf.errorText());
+  check(error === null, 'no error after changing the segment', error);
+}
+
+async function intervalsView() {
+  await open(`/#/studies/${STUDY}/intervals`, 'intervals');
+  for (const name of ['rmse-segment', 'rmse-filter', 'rmse-calibration', 'rmse-filter-calibration']) await expectPlot(name);
+  await screenshot('intervals');
+}
+
+async function convergenceView() {
+  await open(`/#/studies/${STUDY}/convergence`, 'convergence');
+  await expectPlot('convergence');
+  await screenshot('convergence');
+}
+
+async function anovaView() {
+  await open(`/#/studies/${STUDY}/anova`, 'anova');
+  const found = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="anova"]');
+    const caveat = window.__kf.one('[data-testid="caveat"]');
+    return {
+      rows: table ? (table.querySelectorAll('tbody tr').length || table.querySelectorAll('tr').length - 1) : null,
+      caveat: caveat ? caveat.textContent.trim() : null,
+    };
+  });
+  if (check(found.rows !== null, 'table[data-testid="anova"]')) check(found.rows > 0, `ANOVA rows (${found.rows})`);
+  if (check(found.caveat !== null, '[data-testid="caveat"]')) {
+    check(/not independent/i.test(found.caveat), 'the caveat says the measurements are "not independent"', show(found.caveat));
+  }
+  await screenshot('anova');
+}
+
+async function parametersView() {
+  await open('/#/parameters', 'parameters');
+  const rowFilters = () =>
+    page.evaluate(() => {
+      const table = window.__kf.one('table[data-testid="parameters"]');
+      return table ? [...table.querySelectorAll('tbody tr')].map((tr) => tr.dataset.filter ?? null) : null;
+    });
+  const before = await rowFilters();
+  if (!check(before !== null, 'table[data-testid="parameters"]')) return;
+  check(before.length > 0, `parameter rows (${before.length})`);
+  check(!before.includes(null), 'every row has data-filter', `${before.filter((f) => f === null).length} without`);
+  const counts = tally(before);
+  const options = await page.evaluate(() => {
+    const s = window.__kf.one('[data-testid="parameter-filter"] select[name="filter"]');
+    return s ? [...s.options].map((o) => o.value) : null;
+  });
+  if (!check(options !== null, '[data-testid="parameter-filter"] select[name="filter"]')) return;
+  if (!check(options.includes('local'), 'an option "local"', show(options))) return;
+  if (!Object.keys(counts).some((f) => f !== 'local')) note(`only local rows before filtering (${show(counts)}): the filter check proves little`);
+
+  await page.locator('[data-testid="parameter-filter"] select[name="filter"]:visible').first().selectOption('local');
+  const onlyLocal = () =>
+    page.waitForFunction(
+      () => {
+        if (document.body.dataset.ready === 'false') return false;
+        const table = window.__kf.one('table[data-testid="parameters"]');
+        const rows = table ? [...table.querySelectorAll('tbody tr')] : [];
+        return rows.length > 0 && rows.every((tr) => tr.dataset.filter === 'local') ? rows.length : false;
+      },
+      null,
+      { timeout: VIEW_TIMEOUT, polling: 100 },
+    );
+  try {
+    const n = await (await onlyLocal()).jsonValue();
+    ok(`choosing "local" leaves only local rows (${n}; before: ${show(counts)})`);
+    await screenshot('parameters', { fullPage: false });
+  } catch {
+    const after = await rowFilters();
+    // Would submitting have applied it? Only to make the message precise.
+    await page
+      .evaluate(() => window.__kf.one('form[data-testid="parameter-filter"], [data-testid="parameter-filter"] form')?.requestSubmit())
+      .catch(() => {});
+    const submitted = await onlyLocal()
+      .then(() => true)
+      .catch(() => false);
+    fail(
+      `choosing "local" did not leave only local rows within ${VIEW_TIMEOUT / 1000} s: rows ${show(tally(after ?? []))}` +
+        (submitted ? ' (submitting the form did apply it: the filter must apply on change)' : ''),
+    );
+  }
+}
+
+async function liveStudy() {
+  const known = (await api('/api/studies')).map((s) => String(s.id));
+  await open('/#/studies', 'studies');
+  const form = page.locator('form[data-testid="new-study"]:visible').first();
+  if (!(await form.count())) throw new Error('no form[data-testid="new-study"]');
+
+  // Fill the form: one filter, two calibrations, a study long enough to be seen running.
+  const trialSelect = form.locator('select[name="trial"]');
+  const trialOptions = await trialSelect.evaluate((s) => [...s.options].map((o) => o.value)).catch(() => null);
+  if (!check(trialOptions !== null, 'select[name="trial"]')) return;
+  if (!check(trialOptions.includes(TRIAL), `select[name="trial"] offers trial ${TRIAL}`, show(trialOptions))) return;
+  await trialSelect.selectOption(TRIAL);
+  for (const [name, wanted] of [
+    ['filters', LIVE_STUDY.filters],
+    ['calibrations', LIVE_STUDY.calibrations],
+  ]) {
+    const boxes = form.locator(`input[type="checkbox"][name="${name}"]`);
+    const values = await boxes.evaluateAll((els) => els.map((e) => e.value));
+    if (!check(wanted.every((w) => values.includes(w)), `checkboxes ${name} include ${wanted.join(', ')}`, show(values))) return;
+    for (let i = 0; i < values.length; i++) await boxes.nth(i).setChecked(wanted.includes(values[i]));
+  }
+  for (const name of ['population', 'generations', 'seed']) {
+    const input = form.locator(`input[name="${name}"]`);
+    if (!check((await input.count()) > 0, `input[name="${name}"]`)) return;
+    await input.first().fill(String(LIVE_STUDY[name]));
+  }
+  const submit = form.locator('button[type="submit"], input[type="submit"], button:not([type])').first();
+  if (!check((await submit.count()) > 0, 'a submit button')) return;
+
+  // Watch every new study row from before the submission: a MutationObserver (and a 25 ms
+  // poll, in case a mutation is missed) logs each distinct state and progress value.
+  const loadsBefore = loads;
+  await page.evaluate((ids) => {
+    const known = new Set(ids);
+    const live = { token: Math.random(), t0: performance.now(), log: [], last: {} };
+    const record = () => {
+      for (const tr of document.querySelectorAll('tr[data-study-id]')) {
+        const id = tr.dataset.studyId;
+        if (known.has(id)) continue;
+        const progress = tr.querySelector('progress');
+        const entry = {
+          id,
+          state: tr.querySelector('[data-testid="state"]')?.textContent.trim() ?? null,
+          value: progress ? progress.value : null,
+          max: progress ? progress.max : null,
+        };
+        const k = `${entry.state}|${entry.value}|${entry.max}`;
+        if (live.last[id] === k) continue;
+        live.last[id] = k;
+        live.log.push({ ...entry, t: Math.round(performance.now() - live.t0) });
+      }
+    };
+    live.observer = new MutationObserver(record);
+    live.observer.observe(document.documentElement, { subtree: true, childList: true, attributes: true, characterData: true });
+    live.timer = setInterval(record, 25);
+    window.__kfLive = live;
+  }, known);
+  await submit.click();
+
+  // The new row.
+  let id;
+  try {
+    const found = await (
+      await page.waitForFunction(
+        () => {
+          const error = window.__kf.errorText();
+          if (error !== null) return { error };
+          const row = window.__kfLive?.log[0];
+          return row ? { id: row.id } : null;
+        },
+        null,
+        { timeout: ROW_TIMEOUT, polling: 50 },
+      )
+    ).jsonValue();
+    if (found.error) throw new Error(`the page shows an error after submitting: ${found.error}`);
+    id = found.id;
+    ok(`the new study's row appeared: tr[data-study-id="${id}"]`);
+  } catch (e) {
+    const live = await page.evaluate(() => !!window.__kfLive).catch(() => false);
+    throw new Error(
+      live
+        ? `no new study row within ${ROW_TIMEOUT / 1000} s of submitting: ${brief(e)}`
+        : 'the page reloaded on submit (the form must not navigate)',
+    );
+  }
+
+  // The running screenshot: once it runs (or if it is already done, say so).
+  const rowState = (states) =>
+    page.waitForFunction(
+      ([sid, wanted]) => {
+        const tr = document.querySelector(`tr[data-study-id="${sid}"]`);
+        const state = tr?.querySelector('[data-testid="state"]')?.textContent.trim();
+        return wanted.includes(state) ? state : null;
+      },
+      [id, states],
+      { timeout: LIVE_TIMEOUT, polling: 20 },
+    );
+  /** What the page showed of the new row, and what the API says, for failure messages. */
+  const seen = async () => {
+    const log = (await page.evaluate(() => window.__kfLive?.log ?? null).catch(() => null)) ?? [];
+    const mine = log.filter((e) => e.id === id).map((e) => `${e.t}ms ${e.state} ${e.value}/${e.max}`);
+    const shown = mine.length > 8 ? [...mine.slice(0, 4), '…', ...mine.slice(-3)] : mine;
+    const apiState = await api(`/api/studies/${id}`).then((r) => r.state, (e) => brief(e));
+    return `the page showed: ${shown.join(', ') || 'nothing'}; the API says ${apiState}`;
+  };
+  const terminal = ['completed', 'failed', 'cancelled'];
+  let state;
+  try {
+    state = await (await rowState(['running', ...terminal])).jsonValue();
+  } catch (e) {
+    throw new Error(`study ${id} never shown running or finished within ${LIVE_TIMEOUT / 1000} s (${await seen()})`);
+  }
+  if (state === 'running') {
+    current = 'studies-running';
+    await page.screenshot({ path: join(SHOTS, 'studies-running.png'), fullPage: true });
+    screenshots.push(join(SHOTS, 'studies-running.png'));
+    const after = await page.evaluate((sid) => document.querySelector(`tr[data-study-id="${sid}"] [data-testid="state"]`)?.textContent.trim(), id);
+    ok(`screenshot ${join(SHOTS, 'studies-running.png')} (state running${after !== 'running' ? `, ${after} once taken` : ''})`);
+    current = 'live-study';
+  } else {
+    current = 'studies-running';
+    note(`study ${id} was already ${state} when first seen running; studies-running.png shows it ${state}`);
+    await page.screenshot({ path: join(SHOTS, 'studies-running.png'), fullPage: true });
+    screenshots.push(join(SHOTS, 'studies-running.png'));
+    current = 'live-study';
+  }
+
+  // Until completed, with full progress.
+  try {
+    state = await (await rowState(terminal)).jsonValue();
+  } catch (e) {
+    throw new Error(`study ${id} not shown completed within ${LIVE_TIMEOUT / 1000} s (${await seen()})`);
+  }
+  if (!check(state === 'completed', `study ${id} reached "completed" on the page`, `it is ${state}`)) return;
+  try {
+    await page.waitForFunction(
+      (sid) => {
+        const p = document.querySelector(`tr[data-study-id="${sid}"] progress`);
+        return p && p.max > 0 && p.value === p.max;
+      },
+      id,
+      { timeout: 10_000, polling: 50 },
+    );
+    ok(`study ${id}'s progress is full`);
+  } catch {
+    fail(`study ${id} is shown completed but its <progress> is not full (${await seen()})`);
+  }
+
+  const live = await page.evaluate(() => {
+    const l = window.__kfLive;
+    if (!l) return null;
+    l.observer.disconnect();
+    clearInterval(l.timer);
+    return { log: l.log };
+  });
+  if (!check(live !== null && loads === loadsBefore, 'no page reload since submitting', `page loads: ${loads - loadsBefore}`)) return;
+
+  const log = live.log.filter((e) => e.id === id);
+  const others = [...new Set(live.log.filter((e) => e.id !== id).map((e) => e.id))];
+  if (others.length) note(`other new rows appeared meanwhile: ${show(others)}`);
+  const values = log.map((e) => (e.value === null ? 'none' : `${e.value}/${e.max}`));
+  const distinct = [...new Set(values)];
+  const intermediate = log.filter((e) => e.max > 0 && e.value > 0 && e.value < e.max);
+  const last = log[log.length - 1];
+  const finalReached = last?.state === 'completed' && last.max > 0 && last.value === last.max;
+  const shownLog = log.length > 12 ? [...log.slice(0, 6), '…', ...log.slice(-5)] : log;
+  console.log(
+    `  progress observed (${log.length} distinct states, ${intermediate.length} intermediate): ` +
+      shownLog.map((e) => (e === '…' ? '…' : `${e.t}ms ${e.state} ${e.value}/${e.max}`)).join(', '),
+  );
+  check(
+    distinct.length >= 2 && finalReached,
+    `progress updated live without a reload (${distinct.length} distinct values, ${intermediate.length} intermediate, final ${last ? `${last.value}/${last.max}` : 'none'})`,
+    log.length <= 1
+      ? `the row was only ever seen as ${show(log[0])}: no live update observed`
+      : `the progress element never changed: ${show(distinct)}`,
+  );
+  const decreasing = log.some((e, i) => i > 0 && e.max === log[i - 1].max && e.value < log[i - 1].value);
+  if (decreasing) note('the progress value went backwards at some point');
+
+  // The study the form started is the one asked for.
+  const record = await api(`/api/studies/${id}`);
+  const config = record.config ?? {};
+  const got = {
+    trials: record.trial_ids?.map(String),
+    filters: config.filters,
+    calibrations: config.calibrations,
+    population: config.ga?.population,
+    generations: config.ga?.generations,
+    seed: config.seed,
+  };
+  const wanted = { trials: [TRIAL], ...LIVE_STUDY };
+  check(
+    JSON.stringify(got) === JSON.stringify(wanted),
+    'the API has the study the form described',
+    `API ${show(got)}, form ${show(wanted)}`,
+  );
+  check(record.state === 'completed', `the API says study ${id} is completed`, record.state);
+  const total = record.progress ?? {};
+  console.log(`  API progress of study ${id}: ${show(total)}`);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Small things
+
+function sameSet(a, b) {
+  const x = [...a].sort();
+  const y = [...b].sort();
+  return x.length === y.length && x.every((v, i) => v === y[i]);
+}
+function tally(values) {
+  const out = {};
+  for (const v of values) out[v] = (out[v] ?? 0) + 1;
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------------
+// Run
+
+let exitCode = 1;
+try {
+  current = 'setup';
+  console.log('\n== setup');
+  const study = await api(`/api/studies/${STUDY}`);
+  if (study.state !== 'completed') throw new Error(`study ${STUDY} is ${study.state}, not completed`);
+  ok(`study ${STUDY} is completed`);
+  await launch();
+
+  await view('trials', trialsView);
+  await view('studies', studiesView);
+  await view('table1', table1View);
+  await view('study-parameters', studyParametersView);
+  await view('traces', tracesView);
+  await view('intervals', intervalsView);
+  await view('convergence', convergenceView);
+  await view('anova', anovaView);
+  await view('parameters', parametersView);
+  await view('live-study', liveStudy, 'studies-running');
+} catch (e) {
+  fail(brief(e));
+} finally {
+  current = 'end';
+  if (browser) await browser.close().catch(() => {});
+  failures.push(...consoleErrors, ...pageErrors);
+  console.log('\n== report');
+  console.log(`  screenshots (${screenshots.length}) in ${SHOTS}: ${screenshots.map((p) => p.slice(SHOTS.length + 1)).join(', ')}`);
+  for (const n of notes) console.log(`  note: ${n}`);
+  if (failures.length) {
+    console.log(`\nFAILED: ${failures.length} problem(s)`);
+    for (const f of failures) console.log(`  - ${f}`);
+  } else {
+    console.log('\nPASSED: every view meets the contract; no console or page errors');
+    exitCode = 0;
+  }
+}
+process.exit(exitCode);

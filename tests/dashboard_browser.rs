@@ -1,0 +1,217 @@
+//! The dashboard in a real browser: `kftune serve` on a temporary database runs a small
+//! study, then `tests/browser/dashboard.mjs` (playwright-core driving Debian's headless
+//! Chromium) visits every view, checks the DOM contract against the API's own numbers,
+//! starts a study from the form and watches its progress arrive live, and saves one
+//! screenshot per view.
+//!
+//! Needs `node`, `/usr/bin/chromium` and `npm ci --prefix tests/browser`; without them the
+//! test says so and passes, unless `KFTUNE_REQUIRE_BROWSER=1` (as `.ci/run` sets), when it
+//! fails. `KFTUNE_SCREENSHOTS=docs/dashboard cargo test --test dashboard_browser` keeps the
+//! screenshots there (a relative path is taken from the repository root).
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::{Value, json};
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+
+/// The small study the views are checked on (and docs/dashboard.md shows): every Kalman
+/// filter, every calibration, a short GA.
+fn study_body(trial: i64) -> Value {
+    json!({"trials": [trial], "filters": ["local", "matricial", "markovian"], "calibrations": ["cal1", "cal2", "cal3", "cal4"],
+           "population": 20, "generations": 15, "seed": 3})
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// What is missing for the browser test, if anything.
+fn missing_prerequisites() -> Vec<String> {
+    let mut missing = Vec::new();
+    match Command::new("node").arg("--version").stdout(Stdio::null()).stderr(Stdio::null()).status() {
+        Ok(status) if status.success() => {}
+        _ => missing.push("`node` (Node.js 20 or later) is not on PATH".to_string()),
+    }
+    if !Path::new(CHROMIUM).exists() {
+        missing.push(format!("{CHROMIUM} is missing (apt-get install chromium)"));
+    }
+    if !root().join("tests/browser/node_modules/playwright-core").is_dir() {
+        missing
+            .push("tests/browser/node_modules/playwright-core is missing (npm ci --prefix tests/browser)".to_string());
+    }
+    missing
+}
+
+/// A running `kftune serve`, killed when dropped (also when the test panics).
+struct Server {
+    child: Child,
+    base: String,
+    log: PathBuf,
+}
+
+impl Server {
+    fn start(database: &Path, log: PathBuf) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_kftune"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--database"])
+            .arg(format!("sqlite://{}", database.display()))
+            .env_remove("KFTUNE_API_TOKEN")
+            .env("NO_COLOR", "1")
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log).expect("server log file"))
+            .spawn()
+            .expect("kftune serve starts");
+        let mut stdout = BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        stdout.read_line(&mut line).unwrap();
+        // Keep draining stdout so a later line never meets a closed pipe.
+        std::thread::spawn(move || std::io::copy(&mut stdout, &mut std::io::sink()));
+        let base = line.trim().rsplit(' ').next().unwrap_or_default().to_string();
+        let server = Self { child, base, log };
+        assert!(server.base.starts_with("http://127.0.0.1:"), "unexpected first line {line:?}\n{}", server.log_tail());
+        server
+    }
+
+    /// The end of the server's log, for failure messages.
+    fn log_tail(&self) -> String {
+        let log = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let lines: Vec<&str> = log.lines().collect();
+        format!("--- kftune serve log (last lines) ---\n{}", lines[lines.len().saturating_sub(40)..].join("\n"))
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A child process killed when dropped.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Read a pipe to its end on a thread.
+fn collect(pipe: impl Read + Send + 'static) -> std::thread::JoinHandle<String> {
+    std::thread::spawn(move || {
+        let mut bytes = Vec::new();
+        let _ = BufReader::new(pipe).read_to_end(&mut bytes);
+        String::from_utf8_lossy(&bytes).into_owned()
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_dashboard_in_a_real_browser() {
+    let missing = missing_prerequisites();
+    if !missing.is_empty() {
+        let message = format!("browser test prerequisites missing: {}", missing.join("; "));
+        if std::env::var("KFTUNE_REQUIRE_BROWSER").is_ok_and(|v| v == "1") {
+            panic!("{message} (KFTUNE_REQUIRE_BROWSER=1)");
+        }
+        // Straight to stderr, not eprintln!: the harness would swallow that on success, and
+        // a skip should be seen.
+        let _ = writeln!(
+            std::io::stderr(),
+            "SKIPPED the_dashboard_in_a_real_browser: {message}; set KFTUNE_REQUIRE_BROWSER=1 to fail instead"
+        );
+        return;
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("kftune.sqlite"), dir.path().join("serve.log"));
+    let base = server.base.clone();
+    let client = reqwest::Client::new();
+
+    let trials: Value = client.get(format!("{base}/api/trials")).send().await.unwrap().json().await.unwrap();
+    assert_eq!(trials[0]["source"], "bundled", "the bundled trial is loaded on first start: {trials}");
+    let trial = trials[0]["id"].as_i64().unwrap();
+
+    let response = client.post(format!("{base}/api/studies")).json(&study_body(trial)).send().await.unwrap();
+    let status = response.status().as_u16();
+    let created: Value = response.json().await.unwrap();
+    assert_eq!(status, 202, "POST /api/studies: {created}");
+    let study = created["id"].as_i64().unwrap();
+
+    // Wait until it is completed.
+    let started = Instant::now();
+    loop {
+        let record: Value =
+            client.get(format!("{base}/api/studies/{study}")).send().await.unwrap().json().await.unwrap();
+        match record["state"].as_str() {
+            Some("completed") => break,
+            Some("queued" | "running") => {}
+            _ => panic!("study {study} did not complete: {record}\n{}", server.log_tail()),
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(180),
+            "study {study} still not completed after 180 s: {record}\n{}",
+            server.log_tail()
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    eprintln!("study {study} completed in {:.1} s", started.elapsed().as_secs_f64());
+
+    // Screenshots: KFTUNE_SCREENSHOTS (relative to the repository root) or a temporary directory.
+    let screenshots = match std::env::var_os("KFTUNE_SCREENSHOTS").filter(|s| !s.is_empty()) {
+        Some(path) => root().join(path),
+        None => dir.path().join("screenshots"),
+    };
+    std::fs::create_dir_all(&screenshots).unwrap();
+
+    let mut child = Command::new("node")
+        .arg(root().join("tests/browser/dashboard.mjs"))
+        .args(["--base", &base, "--study", &study.to_string(), "--trial", &trial.to_string(), "--screenshots"])
+        .arg(&screenshots)
+        .current_dir(root())
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node starts");
+    let stdout = collect(child.stdout.take().unwrap());
+    let stderr = collect(child.stderr.take().unwrap());
+    let mut node = KillOnDrop(child);
+    // The script bounds every wait itself; this is only a backstop.
+    let deadline = Instant::now() + Duration::from_secs(600);
+    let status = loop {
+        if let Some(status) = node.0.try_wait().unwrap() {
+            break Some(status);
+        }
+        if Instant::now() > deadline {
+            let _ = node.0.kill();
+            break None;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    let (stdout, stderr) = (stdout.join().unwrap(), stderr.join().unwrap());
+    print!("{stdout}");
+    eprint!("{stderr}");
+    if !status.is_some_and(|s| s.success()) {
+        // Keep the screenshots (and the database and server log beside them) to look at.
+        let _ = dir.keep();
+    }
+    match status {
+        Some(status) if status.success() => {}
+        Some(status) => {
+            // The whole report is above (captured stdout); repeat only its summary.
+            let summary = stdout.rfind("== report").map_or(stdout.as_str(), |at| &stdout[at..]);
+            panic!(
+                "tests/browser/dashboard.mjs failed ({status}):\n{summary}{stderr}\n{}\nscreenshots: {}",
+                server.log_tail(),
+                screenshots.display()
+            )
+        }
+        None => panic!("tests/browser/dashboard.mjs did not finish within 600 s:\n{stdout}{stderr}"),
+    }
+    eprintln!("dashboard screenshots in {}", screenshots.display());
+    drop(server);
+}
