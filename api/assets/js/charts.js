@@ -21,6 +21,10 @@ const errorBars = {
       const meta = chart.getDatasetMeta(d);
       if (meta.hidden) return;
       ctx.save();
+      const area = chart.chartArea;
+      ctx.beginPath();
+      ctx.rect(area.left, area.top, area.right - area.left, area.bottom - area.top);
+      ctx.clip();
       ctx.strokeStyle = "#111827";
       ctx.lineWidth = 1.5;
       meta.data.forEach((bar, i) => {

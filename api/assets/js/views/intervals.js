@@ -96,11 +96,12 @@ function barChart(parent, name, title, labels, groups, ctx) {
     ctx,
     { title },
   );
-  // The y axis must reach the top of the highest interval.
+  // The y axis must take in every interval (with few subjects a lower limit can be negative).
   const chart = ctx.charts[ctx.charts.length - 1];
-  const top = Math.max(...groups.flatMap((g) => g.cells.map((c) => (c ? c.ci_upper : 0))));
-  if (Number.isFinite(top)) {
-    chart.options.scales.y.suggestedMax = top * 1.05;
+  const ends = groups.flatMap((g) => g.cells.flatMap((c) => (c ? [c.ci_lower, c.ci_upper] : []))).filter(Number.isFinite);
+  if (ends.length) {
+    chart.options.scales.y.suggestedMax = Math.max(...ends) * 1.05;
+    chart.options.scales.y.suggestedMin = Math.min(0, Math.min(...ends) * 1.05);
     chart.update();
   }
 }

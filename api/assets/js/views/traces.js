@@ -10,12 +10,15 @@ import { plot } from "../charts.js";
 
 export async function render(root, { id, record, config }, ctx) {
   const trials = await get("/api/trials", ctx);
-  const trial = trials.find((t) => t.id === record.trial_ids[0]);
+  const q = ctx.query;
+  // A multi-trial study traces one of its trials at a time.
+  const trialId = Number(q.get("trial")) || record.trial_ids[0];
+  const trial = trials.find((t) => t.id === trialId);
   const segments = (trial && trial.summary.segments) || [];
   const calibrations = config.calibrations && config.calibrations.length ? config.calibrations : ((trial && trial.summary.calibrations) || []).map((c) => c.name);
   const starts = (config.protocol && config.protocol.start_count) || 6;
-  const q = ctx.query;
   const choice = {
+    trial: String(trialId),
     filter: q.get("filter") || config.filters[0],
     calibration: q.get("calibration") || calibrations[0],
     segment: q.get("segment") || segments[0],
@@ -37,6 +40,7 @@ export async function render(root, { id, record, config }, ctx) {
       },
       onsubmit: (e) => e.preventDefault(),
     },
+    record.trial_ids.length > 1 ? select("trial", record.trial_ids.map((id) => [String(id), (trials.find((t) => t.id === id) || {}).name || `trial ${id}`])) : null,
     select("filter", config.filters.map((f) => [f, label(f)])),
     select("calibration", calibrations.map((c) => [c, c])),
     select("segment", segments.map((s) => [s, s])),
@@ -48,6 +52,7 @@ export async function render(root, { id, record, config }, ctx) {
 
   const query = new URLSearchParams({ filter: choice.filter, calibration: choice.calibration, segment: choice.segment, opt_start: choice.opt_start, val_start: choice.val_start });
   if (choice.window === "optimisation") query.set("window", "optimisation");
+  if (record.trial_ids.length > 1) query.set("trial", choice.trial);
   const t = await get(`/api/studies/${id}/traces?${query}`, ctx);
   const seg = t.segments[0];
   const series = (values) => values.map((y, i) => ({ x: t.time_s[i], y }));
