@@ -29,6 +29,20 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
+/// Copy a directory tree.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let path = entry.unwrap().path();
+        let target = to.join(path.file_name().unwrap());
+        if path.is_dir() {
+            copy_dir(&path, &target);
+        } else {
+            std::fs::copy(&path, &target).unwrap();
+        }
+    }
+}
+
 /// What is missing for the browser test, if anything.
 fn missing_prerequisites() -> Vec<String> {
     let mut missing = Vec::new();
@@ -167,10 +181,33 @@ async fn the_dashboard_in_a_real_browser() {
     };
     std::fs::create_dir_all(&screenshots).unwrap();
 
+    // Two trial directories for the upload form: a copy of the bundled trial under another
+    // name, and a copy with a text cell in imu.csv that import must refuse.
+    let valid = dir.path().join("upload-valid");
+    copy_dir(&root().join("datasets/bundled-walk"), &valid);
+    let manifest = std::fs::read_to_string(valid.join("trial.toml")).unwrap();
+    std::fs::write(
+        valid.join("trial.toml"),
+        manifest.replacen("name = \"synthetic-walk-seed-2016\"", "name = \"uploaded-from-the-dashboard\"", 1),
+    )
+    .unwrap();
+    let invalid = dir.path().join("upload-invalid");
+    copy_dir(&root().join("datasets/bundled-walk"), &invalid);
+    let imu = std::fs::read_to_string(invalid.join("imu.csv")).unwrap();
+    let mut lines: Vec<String> = imu.lines().map(str::to_string).collect();
+    let mut cells: Vec<String> = lines[5].split(',').map(str::to_string).collect();
+    cells[2] = "abc".into();
+    lines[5] = cells.join(",");
+    std::fs::write(invalid.join("imu.csv"), lines.join("\n") + "\n").unwrap();
+
     let mut child = Command::new("node")
         .arg(root().join("tests/browser/dashboard.mjs"))
         .args(["--base", &base, "--study", &study.to_string(), "--trial", &trial.to_string(), "--screenshots"])
         .arg(&screenshots)
+        .arg("--upload-valid")
+        .arg(&valid)
+        .arg("--upload-invalid")
+        .arg(&invalid)
         .current_dir(root())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

@@ -10,7 +10,9 @@
 // and saves one full-page screenshot per view into DIR. Any console error or uncaught page
 // error fails the run. Exit status 0 when every check passed, 1 otherwise (each failure listed).
 //
-// Optional: --chromium PATH (default $CHROMIUM or /usr/bin/chromium), --headed.
+// Optional: --chromium PATH (default $CHROMIUM or /usr/bin/chromium), --headed, and
+// --upload-valid DIR / --upload-invalid DIR: trial directories to submit through the trials
+// view's upload form (the valid one must be stored, the invalid one refused with its problems).
 
 import { mkdirSync } from 'node:fs';
 import { join, resolve } from 'node:path';
@@ -29,6 +31,8 @@ try {
       study: { type: 'string' },
       trial: { type: 'string' },
       screenshots: { type: 'string' },
+      'upload-valid': { type: 'string' },
+      'upload-invalid': { type: 'string' },
       chromium: { type: 'string', default: process.env.CHROMIUM || '/usr/bin/chromium' },
       headed: { type: 'boolean', default: false },
       help: { type: 'boolean', short: 'h', default: false },
@@ -224,6 +228,12 @@ async function launch() {
   page.setDefaultTimeout(VIEW_TIMEOUT);
   page.on('console', (message) => {
     if (message.type() !== 'error') return;
+    // The browser logs every non-2xx fetch; one the check itself provokes is no error.
+    if (expectedHttpErrors > 0 && /status of 422\b/.test(message.text())) {
+      expectedHttpErrors--;
+      console.log(`  (expected) ${message.text()}`);
+      return;
+    }
     const where = message.location();
     let at = where?.url ? ` (${where.url}:${where.lineNumber})` : '';
     if (/\/favicon\.ico\b/.test(where?.url ?? '')) at += ' — declare an icon, e.g. <link rel="icon" href="data:,">';
@@ -239,6 +249,7 @@ async function launch() {
 }
 
 let opened = false;
+let expectedHttpErrors = 0;
 
 /** Go to `route` (`/#/…`) and wait until the view named `view` is ready. */
 async function open(route, view) {
@@ -869,6 +880,51 @@ async function liveStudy() {
 // ---------------------------------------------------------------------------------------------
 // Small things
 
+async function uploadView() {
+  if (!args['upload-valid'] || !args['upload-invalid']) {
+    note('no --upload-valid/--upload-invalid directories: the upload form is not checked');
+    return;
+  }
+  const before = await api('/api/trials');
+  await open('/#/trials', 'trials');
+  const form = page.locator('form[data-testid="upload-trial"]');
+  if (!check((await form.count()) === 1, 'form[data-testid="upload-trial"]')) return;
+  const input = form.locator('input[type="file"]');
+
+  // The invalid trial: refused with the import's problem list, nothing stored.
+  expectedHttpErrors = 1;
+  await input.setInputFiles(resolve(args['upload-invalid']));
+  await form.locator('button[type="submit"]').click();
+  const error = page.locator('[data-testid="error"]');
+  await error.first().waitFor({ timeout: VIEW_TIMEOUT });
+  const text = await error.first().innerText();
+  check(/imu\.csv/.test(text) && /abc/.test(text), 'the refused trial shows the problem with its file and value', show(text));
+  check((await api('/api/trials')).length === before.length, 'the refused trial stored nothing');
+  expectedHttpErrors = 0;
+  await screenshot('trials-upload-refused', { fullPage: false });
+
+  // The valid one: stored, and the list shows it.
+  await input.setInputFiles(resolve(args['upload-valid']));
+  await form.locator('button[type="submit"]').click();
+  try {
+    await page.waitForFunction(
+      (n) => document.body.dataset.ready === 'true' && document.querySelectorAll('table[data-testid="trials"] tr[data-trial-id]').length === n,
+      before.length + 1,
+      { timeout: VIEW_TIMEOUT, polling: 100 },
+    );
+    ok(`the uploaded trial appears in the list (${before.length + 1} rows)`);
+  } catch {
+    fail('the uploaded trial did not appear in the list');
+  }
+  const after = await api('/api/trials');
+  const added = after.filter((t) => !before.some((b) => b.id === t.id));
+  check(added.length === 1 && added[0].source === 'upload', 'the API has the uploaded trial', show(added));
+  if (added.length === 1) {
+    const original = before.find((t) => t.id === Number(TRIAL));
+    check(added[0].summary.samples === original?.summary.samples, 'with all its samples', show(added[0].summary));
+  }
+}
+
 function sameSet(a, b) {
   const x = [...a].sort();
   const y = [...b].sort();
@@ -902,6 +958,7 @@ try {
   await view('anova', anovaView);
   await view('parameters', parametersView);
   await view('live-study', liveStudy, 'studies-running');
+  await view('upload', uploadView, 'trials-upload');
 } catch (e) {
   fail(brief(e));
 } finally {

@@ -47,7 +47,7 @@ export function fmtTime(ms) {
 export function errorBox(error) {
   const lines = [error.message || String(error)];
   for (const p of error.problems || []) {
-    const where = [p.file, p.field, p.column, p.rows ? `rows ${p.rows.join(", ")}` : null].filter(Boolean).join(" · ");
+    const where = [p.file, p.field, p.column, p.rows ? `${p.rows.length === 1 ? "row" : "rows"} ${p.rows.join(", ")}` : null].filter(Boolean).join(" · ");
     lines.push(`• ${where ? where + ": " : ""}${p.message}`);
   }
   return h("div", { class: "error", dataset: { testid: "error" } }, lines.join("\n"));

@@ -9,7 +9,7 @@ export async function render(root, _match, ctx) {
   const list = await get("/api/trials", ctx);
   root.append(
     h("h1", {}, "Trials"),
-    h("p", { class: "lead" }, "Every stored trial passed the import's checks (the ones `kftune validate` runs) when it was submitted; nothing partial is stored."),
+    h("p", { class: "lead" }, "Every stored trial passed all of the import's checks (those kftune validate runs) when it was submitted; a refused trial leaves nothing stored."),
   );
   root.append(h("div", { class: "table-wrap" }, trialTable(list)));
   root.append(uploadForm(ctx));
