@@ -18,6 +18,9 @@ use serde_json::{Value, json};
 
 const CHROMIUM: &str = "/usr/bin/chromium";
 
+/// The token of the second, token-guarded service.
+const GUARD_TOKEN: &str = "dashboard-test-token";
+
 /// The small study the views are checked on (and docs/dashboard.md shows): every Kalman
 /// filter, every calibration, a short GA.
 fn study_body(trial: i64) -> Value {
@@ -68,10 +71,11 @@ struct Server {
 }
 
 impl Server {
-    fn start(database: &Path, log: PathBuf) -> Self {
+    fn start(database: &Path, log: PathBuf, extra: &[&str]) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_kftune"))
             .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--database"])
             .arg(format!("sqlite://{}", database.display()))
+            .args(extra)
             .env_remove("KFTUNE_API_TOKEN")
             .env("NO_COLOR", "1")
             .stdout(Stdio::piped())
@@ -141,7 +145,10 @@ async fn the_dashboard_in_a_real_browser() {
     }
 
     let dir = tempfile::tempdir().unwrap();
-    let server = Server::start(&dir.path().join("kftune.sqlite"), dir.path().join("serve.log"));
+    let server = Server::start(&dir.path().join("kftune.sqlite"), dir.path().join("serve.log"), &[]);
+    // A second service that requires a token: the page must ask for it and then work.
+    let guarded =
+        Server::start(&dir.path().join("guarded.sqlite"), dir.path().join("guarded.log"), &["--token", GUARD_TOKEN]);
     let base = server.base.clone();
     let client = reqwest::Client::new();
 
@@ -208,6 +215,7 @@ async fn the_dashboard_in_a_real_browser() {
         .arg(&valid)
         .arg("--upload-invalid")
         .arg(&invalid)
+        .args(["--token-base", &guarded.base, "--token", GUARD_TOKEN])
         .current_dir(root())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

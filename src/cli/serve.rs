@@ -76,6 +76,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
         println!("kftune serve listening on http://{}", handle.addr);
         use std::io::Write;
         std::io::stdout().flush().ok();
+        // On stderr, so that stdout keeps its one line for scripts.
+        eprintln!("dashboard: http://{}/  ·  API: http://{}/api/openapi.json", handle.addr, handle.addr);
         handle.run_until_signal().await.context("serving")?;
         anyhow::Ok(())
     })?;

@@ -12,7 +12,9 @@
 //
 // Optional: --chromium PATH (default $CHROMIUM or /usr/bin/chromium), --headed, and
 // --upload-valid DIR / --upload-invalid DIR: trial directories to submit through the trials
-// view's upload form (the valid one must be stored, the invalid one refused with its problems).
+// view's upload form (the valid one must be stored, the invalid one refused with its problems);
+// --token-base URL --token T: a service started with that token, where the page must ask for
+// the token and then show the views (event streams included) with it.
 
 import { mkdirSync } from 'node:fs';
 import { join, resolve } from 'node:path';
@@ -33,6 +35,8 @@ try {
       screenshots: { type: 'string' },
       'upload-valid': { type: 'string' },
       'upload-invalid': { type: 'string' },
+      'token-base': { type: 'string' },
+      token: { type: 'string' },
       chromium: { type: 'string', default: process.env.CHROMIUM || '/usr/bin/chromium' },
       headed: { type: 'boolean', default: false },
       help: { type: 'boolean', short: 'h', default: false },
@@ -234,6 +238,10 @@ async function launch() {
       console.log(`  (expected) ${message.text()}`);
       return;
     }
+    if (expectedHttpErrors401 > 0 && /status of 401\b/.test(message.text())) {
+      console.log(`  (expected) ${message.text()}`);
+      return;
+    }
     const where = message.location();
     let at = where?.url ? ` (${where.url}:${where.lineNumber})` : '';
     if (/\/favicon\.ico\b/.test(where?.url ?? '')) at += ' — declare an icon, e.g. <link rel="icon" href="data:,">';
@@ -250,6 +258,7 @@ async function launch() {
 
 let opened = false;
 let expectedHttpErrors = 0;
+let expectedHttpErrors401 = 0;
 
 /** Go to `route` (`/#/…`) and wait until the view named `view` is ready. */
 async function open(route, view) {
@@ -925,6 +934,56 @@ async function uploadView() {
   }
 }
 
+async function tokenView() {
+  if (!args['token-base'] || !args.token) {
+    note('no --token-base/--token: the token prompt is not checked');
+    return;
+  }
+  const base = args['token-base'].replace(/\/+$/, '');
+  // Without the token the API refuses; the page must ask for it, not fail.
+  const refused = await fetch(`${base}/api/trials`);
+  check(refused.status === 401, 'the guarded service refuses the API without a token', String(refused.status));
+  expectedHttpErrors401 = 1;
+  await page.goto(`${base}/#/trials`);
+  const form = page.locator('form[data-testid="token-form"]');
+  await form.waitFor({ timeout: VIEW_TIMEOUT });
+  ok('the page asks for the token');
+  expectedHttpErrors401 = 0;
+  await form.locator('input[name="token"]').fill(args.token);
+  await form.locator('button[type="submit"]').click();
+  await page.waitForFunction(() => document.body.dataset.ready === 'true' && document.querySelector('table[data-testid="trials"]'), null, {
+    timeout: VIEW_TIMEOUT,
+  });
+  ok('with the token the trials view loads');
+  // A study on the guarded service, followed live through the token-carrying event stream
+  // (read with fetch: EventSource cannot send the header).
+  const headers = { Authorization: `Bearer ${args.token}`, 'Content-Type': 'application/json' };
+  const trials = await (await fetch(`${base}/api/trials`, { headers })).json();
+  const body = { trials: [trials[0].id], filters: ['local'], calibrations: ['cal1'], population: 16, generations: 150, seed: 9 };
+  const created = await fetch(`${base}/api/studies`, { method: 'POST', headers, body: JSON.stringify(body) });
+  if (!check(created.status === 202, 'a study starts on the guarded service', String(created.status))) return;
+  const { id } = await created.json();
+  await page.goto(`${base}/#/studies`);
+  await page.waitForFunction(() => document.body.dataset.ready === 'true' && document.querySelector('table[data-testid="studies"]'), null, {
+    timeout: VIEW_TIMEOUT,
+  });
+  ok('the token is kept for the session (studies view loads without asking again)');
+  const stateOf = () => page.evaluate((sid) => document.querySelector(`tr[data-study-id="${sid}"] [data-testid="state"]`)?.textContent, id);
+  const first = await stateOf();
+  const loadsBefore = loads;
+  try {
+    await page.waitForFunction(
+      (sid) => document.querySelector(`tr[data-study-id="${sid}"] [data-testid="state"]`)?.textContent === 'completed',
+      id,
+      { timeout: LIVE_TIMEOUT, polling: 50 },
+    );
+    if (first === 'completed') note(`study ${id} had completed before the page listed it: the token-carrying event stream was not needed`);
+    else check(loads === loadsBefore, `study ${id} went from "${first}" to "completed" live, through the event stream with the token`);
+  } catch {
+    fail(`study ${id} on the guarded service did not reach "completed" on the page (first seen "${first}", now "${await stateOf()}")`);
+  }
+}
+
 function sameSet(a, b) {
   const x = [...a].sort();
   const y = [...b].sort();
@@ -959,6 +1018,7 @@ try {
   await view('parameters', parametersView);
   await view('live-study', liveStudy, 'studies-running');
   await view('upload', uploadView, 'trials-upload');
+  await view('token', tokenView, 'token');
 } catch (e) {
   fail(brief(e));
 } finally {
