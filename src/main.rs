@@ -19,7 +19,7 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run the HTTP service (SQLite in the working directory, bundled trial loaded on first start).
+    /// Run the HTTP service and dashboard (SQLite in the working directory, bundled trial loaded on first start).
     Serve(cli::serve::ServeArgs),
     /// Run a whole study offline on a trial directory and print Table 1.
     Tune(cli::tune::TuneArgs),
