@@ -135,6 +135,31 @@ async fn fetch_study<'e, E: sqlx::SqliteExecutor<'e>>(executor: E, id: i64) -> S
     sqlx::query(&sql).bind(id).fetch_optional(executor).await?.as_ref().map(study_record).transpose()
 }
 
+/// Insert a validated trial's row; its id.
+async fn insert_trial_row(
+    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
+    trial: &NewTrial,
+    now: i64,
+) -> StoreResult<i64> {
+    Ok(sqlx::query_scalar(
+        "INSERT INTO trials (name, source, created_at, summary, trial) VALUES (?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(&trial.name)
+    .bind(&trial.source)
+    .bind(now)
+    .bind(trial.summary.to_string())
+    .bind(&trial.trial_json)
+    .fetch_one(&mut **tx)
+    .await?)
+}
+
+/// Whether trial `id` exists.
+async fn trial_exists(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, id: i64) -> StoreResult<bool> {
+    let found: Option<i64> =
+        sqlx::query_scalar("SELECT id FROM trials WHERE id = ?").bind(id).fetch_optional(&mut **tx).await?;
+    Ok(found.is_some())
+}
+
 /// Whether `worker` holds the job of `study_id` now (the fence of every job-side write).
 async fn holds_lease(
     tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
@@ -167,16 +192,7 @@ impl Store for SqliteStore {
     async fn insert_trial(&self, trial: NewTrial) -> StoreResult<TrialRecord> {
         let now = crate::now_ms();
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO trials (name, source, created_at, summary, trial) VALUES (?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(&trial.name)
-        .bind(&trial.source)
-        .bind(now)
-        .bind(trial.summary.to_string())
-        .bind(&trial.trial_json)
-        .fetch_one(&mut *tx)
-        .await?;
+        let id = insert_trial_row(&mut tx, &trial, now).await?;
         tx.commit().await?;
         Ok(TrialRecord { id, name: trial.name, source: trial.source, created_at: now, summary: trial.summary })
     }
@@ -189,16 +205,7 @@ impl Store for SqliteStore {
         if set.is_some() {
             return Ok(None);
         }
-        let id: i64 = sqlx::query_scalar(
-            "INSERT INTO trials (name, source, created_at, summary, trial) VALUES (?, ?, ?, ?, ?) RETURNING id",
-        )
-        .bind(&trial.name)
-        .bind(&trial.source)
-        .bind(now)
-        .bind(trial.summary.to_string())
-        .bind(&trial.trial_json)
-        .fetch_one(&mut *tx)
-        .await?;
+        let id = insert_trial_row(&mut tx, &trial, now).await?;
         sqlx::query("INSERT INTO meta (key, value) VALUES (?, ?)")
             .bind(once_key)
             .bind(id.to_string())
@@ -233,9 +240,7 @@ impl Store for SqliteStore {
 
     async fn delete_trial(&self, id: i64) -> StoreResult<DeleteTrialOutcome> {
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        let exists: Option<i64> =
-            sqlx::query_scalar("SELECT id FROM trials WHERE id = ?").bind(id).fetch_optional(&mut *tx).await?;
-        if exists.is_none() {
+        if !trial_exists(&mut tx, id).await? {
             return Ok(DeleteTrialOutcome::NotFound);
         }
         let users: Vec<i64> =
@@ -255,9 +260,7 @@ impl Store for SqliteStore {
         let now = crate::now_ms();
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
         for (position, id) in study.trial_ids.iter().enumerate() {
-            let exists: Option<i64> =
-                sqlx::query_scalar("SELECT id FROM trials WHERE id = ?").bind(id).fetch_optional(&mut *tx).await?;
-            if exists.is_none() {
+            if !trial_exists(&mut tx, *id).await? {
                 return Ok(CreateStudyOutcome::UnknownTrial { position, id: *id });
             }
         }
