@@ -58,6 +58,19 @@ fn std_dev(xs: &[f64]) -> f64 {
     mean(xs.iter().map(|x| (x - m) * (x - m))).sqrt()
 }
 
+/// ρ over a rest: print its median and 95th percentile, and check that at least 95 % of the
+/// still samples pass the gate ζ. `label` prefixes the lines (the foot, or nothing).
+fn assert_rest_passes_gate(label: &str, rest_rho: &[f64], zeta: f64) {
+    let passing = rest_rho.iter().filter(|&&r| r <= zeta).count() as f64 / rest_rho.len() as f64;
+    println!(
+        "  {label}ρ at rest: median {:.3}, 95th percentile {:.3} m/s²; {:.1} % of still samples pass ζ",
+        percentile(rest_rho, 0.5),
+        percentile(rest_rho, 0.95),
+        100.0 * passing
+    );
+    assert!(passing >= 0.95, "{label}only {:.1} % of still samples pass ζ", 100.0 * passing);
+}
+
 /// The `q`-quantile (nearest rank) of `xs`.
 fn percentile(xs: &[f64], q: f64) -> f64 {
     let mut sorted = xs.to_vec();
@@ -439,14 +452,7 @@ fn gaitmap_mapping_agrees_with_the_markers() {
         let rest_s = foot.still_start.len() as f64 * dt;
         assert!(rest_s >= 0.4, "{side}: only {rest_s:.2} s of standing at the start");
         let rest_rho: Vec<f64> = foot.still_start.clone().map(|k| seg.reliability[k]).collect();
-        let passing = rest_rho.iter().filter(|&&r| r <= FOOT_MODEL.zeta).count() as f64 / rest_rho.len() as f64;
-        println!(
-            "  {side}: ρ at rest: median {:.3}, 95th percentile {:.3} m/s²; {:.1} % of still samples pass ζ",
-            percentile(&rest_rho, 0.5),
-            percentile(&rest_rho, 0.95),
-            100.0 * passing
-        );
-        assert!(passing >= 0.95, "{side}: only {:.1} % of still samples pass ζ", 100.0 * passing);
+        assert_rest_passes_gate(&format!("{side}: "), &rest_rho, FOOT_MODEL.zeta);
         // The mounting offset is constant: the standing end gives the same value.
         println!(
             "  {side}: standing start {rest_s:.2} s, mounting offset θa − marker pitch {:+.2}° (sd {:.2}°); \
@@ -894,14 +900,7 @@ fn broad_mapping_agrees_with_the_optical_reference() {
     assert!(b.still_start.len() as f64 * dt > 10.0 && b.still_end.len() as f64 * dt > 10.0, "both rests are long");
     assert!((b.end_offset_deg - b.mounting_offset_deg).abs() < 0.3, "the alignment holds after the movement");
     let rest_rho: Vec<f64> = b.still_start.clone().map(|k| seg.reliability[k]).collect();
-    let passing = rest_rho.iter().filter(|&&r| r <= BROAD_MODEL.zeta).count() as f64 / rest_rho.len() as f64;
-    println!(
-        "  ρ at rest: median {:.3}, 95th percentile {:.3} m/s²; {:.1} % of still samples pass ζ",
-        percentile(&rest_rho, 0.5),
-        percentile(&rest_rho, 0.95),
-        100.0 * passing
-    );
-    assert!(passing >= 0.95, "only {:.1} % of still samples pass ζ", 100.0 * passing);
+    assert_rest_passes_gate("", &rest_rho, BROAD_MODEL.zeta);
 
     // Over the scored movement the x rate follows the optical inclination rate and θa agrees
     // with the reference where the gate passes.
