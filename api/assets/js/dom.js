@@ -18,6 +18,46 @@ export function h(tag, attrs = {}, ...children) {
   return el;
 }
 
+/**
+ * A labelled <select> of `[value, text]` options with `selected` chosen; `all`, when given,
+ * is the text of a leading option with the empty value (no choice).
+ */
+export function selectField(name, options, selected, { all } = {}) {
+  return h(
+    "label",
+    {},
+    name.replace("_", " "),
+    h(
+      "select",
+      { name },
+      all === undefined ? null : h("option", { value: "" }, all),
+      options.map(([value, text]) => h("option", { value, selected: String(value) === String(selected) }, text)),
+    ),
+  );
+}
+
+/**
+ * A form of choices that navigates to `route?choices` as soon as one changes, so that every
+ * view state has its own (bookmarkable) address; empty choices are left out.
+ */
+export function choiceForm(route, attrs, ...fields) {
+  const form = h(
+    "form",
+    {
+      class: "card inline",
+      ...attrs,
+      onchange: () => {
+        const next = new URLSearchParams();
+        for (const [key, value] of new FormData(form)) if (value) next.set(key, value);
+        location.hash = next.size ? `${route}?${next}` : route;
+      },
+      onsubmit: (e) => e.preventDefault(),
+    },
+    ...fields,
+  );
+  return form;
+}
+
 export function clear(el) {
   while (el.firstChild) el.firstChild.remove();
   return el;

@@ -2,7 +2,7 @@
 // generation of each GA run of one filter and calibration, one line per optimisation start.
 
 import { get } from "../api.js";
-import { h, label } from "../dom.js";
+import { choiceForm, h, label, selectField } from "../dom.js";
 import { COLORS, plot } from "../charts.js";
 
 export async function render(root, { id, config }, ctx) {
@@ -11,20 +11,11 @@ export async function render(root, { id, config }, ctx) {
   const filters = [...new Set(convergence.map((r) => r.filter))];
   const calibrations = [...new Set(convergence.map((r) => r.calibration))];
   const choice = { filter: q.get("filter") || filters[0], calibration: q.get("calibration") || calibrations[0], mean: q.get("mean") === "1" };
-  const select = (name, options) =>
-    h("label", {}, name, h("select", { name }, options.map(([v, text]) => h("option", { value: v, selected: v === choice[name] }, text))));
-  const form = h(
-    "form",
-    {
-      class: "card inline",
-      onchange: () => {
-        const next = new URLSearchParams(new FormData(form));
-        location.hash = `#/studies/${id}/convergence?${next}`;
-      },
-      onsubmit: (e) => e.preventDefault(),
-    },
-    select("filter", filters.map((f) => [f, label(f)])),
-    select("calibration", calibrations.map((c) => [c, c])),
+  const form = choiceForm(
+    `#/studies/${id}/convergence`,
+    {},
+    selectField("filter", filters.map((f) => [f, label(f)]), choice.filter),
+    selectField("calibration", calibrations.map((c) => [c, c]), choice.calibration),
     h("label", {}, "population mean", h("input", { type: "checkbox", name: "mean", value: "1", checked: choice.mean })),
   );
   const severalTrials = new Set(convergence.map((r) => r.trial)).size > 1;

@@ -4,7 +4,7 @@
 // table serves one study (its tab) and every study (`GET /api/parameters`, filterable).
 
 import { get } from "../api.js";
-import { h, fmt, fmtParam, label } from "../dom.js";
+import { choiceForm, h, fmt, fmtParam, label, selectField } from "../dom.js";
 
 const FILTERS = ["local", "matricial", "markovian", "complementary"];
 const COLUMNS = [
@@ -37,25 +37,14 @@ export async function renderAll(root, _match, ctx) {
   const calibrations = [...new Set(trials.flatMap((t) => (t.summary.calibrations || []).map((c) => c.name)))];
   const segmentNames = [...new Set(trials.flatMap((t) => t.summary.segments || []))];
 
-  const select = (name, options, value, all = "all") =>
-    h("label", {}, name, h("select", { name }, h("option", { value: "" }, all), options.map(([v, text]) => h("option", { value: v, selected: String(v) === value }, text))));
-  const form = h(
-    "form",
-    {
-      class: "card inline",
-      dataset: { testid: "parameter-filter" },
-      onchange: () => {
-        const data = new FormData(form);
-        const next = new URLSearchParams();
-        for (const [k, v] of data) if (v) next.set(k, v);
-        location.hash = `#/parameters${next.size ? `?${next}` : ""}`;
-      },
-      onsubmit: (e) => e.preventDefault(),
-    },
-    select("filter", FILTERS.map((f) => [f, label(f)]), q.get("filter") || ""),
-    select("calibration", calibrations.map((c) => [c, c]), q.get("calibration") || ""),
-    select("segment", segmentNames.map((s) => [s, s]), segment),
-    select("trial", trials.map((t) => [t.id, `${t.id}: ${t.name}`]), q.get("trial") || ""),
+  const all = { all: "all" };
+  const form = choiceForm(
+    "#/parameters",
+    { dataset: { testid: "parameter-filter" } },
+    selectField("filter", FILTERS.map((f) => [f, label(f)]), q.get("filter") || "", all),
+    selectField("calibration", calibrations.map((c) => [c, c]), q.get("calibration") || "", all),
+    selectField("segment", segmentNames.map((s) => [s, s]), segment, all),
+    selectField("trial", trials.map((t) => [t.id, `${t.id}: ${t.name}`]), q.get("trial") || "", all),
     h("label", {}, "study", h("input", { type: "number", name: "study", min: 1, value: q.get("study") || "", placeholder: "any" })),
   );
   root.append(

@@ -5,7 +5,7 @@
 // trial and parameters (`GET /api/studies/{id}/traces`).
 
 import { get } from "../api.js";
-import { h, fmt, label } from "../dom.js";
+import { choiceForm, h, fmt, label, selectField } from "../dom.js";
 import { plot } from "../charts.js";
 
 export async function render(root, { id, record, config }, ctx) {
@@ -27,19 +27,10 @@ export async function render(root, { id, record, config }, ctx) {
     window: q.get("window") || "validation",
   };
   const range = (n) => [...Array(n).keys()].map((i) => [String(i), `start ${i + 1}`]);
-  const select = (name, options) =>
-    h("label", {}, name.replace("_", " "), h("select", { name }, options.map(([v, text]) => h("option", { value: v, selected: v === choice[name] }, text))));
-  const form = h(
-    "form",
-    {
-      class: "card inline",
-      dataset: { testid: "trace-choice" },
-      onchange: () => {
-        const next = new URLSearchParams(new FormData(form));
-        location.hash = `#/studies/${id}/traces?${next}`;
-      },
-      onsubmit: (e) => e.preventDefault(),
-    },
+  const select = (name, options) => selectField(name, options, choice[name]);
+  const form = choiceForm(
+    `#/studies/${id}/traces`,
+    { dataset: { testid: "trace-choice" } },
     record.trial_ids.length > 1 ? select("trial", record.trial_ids.map((id) => [String(id), (trials.find((t) => t.id === id) || {}).name || `trial ${id}`])) : null,
     select("filter", config.filters.map((f) => [f, label(f)])),
     select("calibration", calibrations.map((c) => [c, c])),
