@@ -9,12 +9,15 @@
 //! fails. `KFTUNE_SCREENSHOTS=docs/dashboard cargo test --test dashboard_browser` keeps the
 //! screenshots there (a relative path is taken from the repository root).
 
-use std::io::{BufRead, BufReader, Read, Write};
+use std::io::{BufReader, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
+
+mod common;
+use common::Server;
 
 const CHROMIUM: &str = "/usr/bin/chromium";
 
@@ -63,51 +66,6 @@ fn missing_prerequisites() -> Vec<String> {
     missing
 }
 
-/// A running `kftune serve`, killed when dropped (also when the test panics).
-struct Server {
-    child: Child,
-    base: String,
-    log: PathBuf,
-}
-
-impl Server {
-    fn start(database: &Path, log: PathBuf, extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_kftune"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--database"])
-            .arg(format!("sqlite://{}", database.display()))
-            .args(extra)
-            .env_remove("KFTUNE_API_TOKEN")
-            .env("NO_COLOR", "1")
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&log).expect("server log file"))
-            .spawn()
-            .expect("kftune serve starts");
-        let mut stdout = BufReader::new(child.stdout.take().unwrap());
-        let mut line = String::new();
-        stdout.read_line(&mut line).unwrap();
-        // Keep draining stdout so a later line never meets a closed pipe.
-        std::thread::spawn(move || std::io::copy(&mut stdout, &mut std::io::sink()));
-        let base = line.trim().rsplit(' ').next().unwrap_or_default().to_string();
-        let server = Self { child, base, log };
-        assert!(server.base.starts_with("http://127.0.0.1:"), "unexpected first line {line:?}\n{}", server.log_tail());
-        server
-    }
-
-    /// The end of the server's log, for failure messages.
-    fn log_tail(&self) -> String {
-        let log = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = log.lines().collect();
-        format!("--- kftune serve log (last lines) ---\n{}", lines[lines.len().saturating_sub(40)..].join("\n"))
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 /// A child process killed when dropped.
 struct KillOnDrop(Child);
 
@@ -145,10 +103,10 @@ async fn the_dashboard_in_a_real_browser() {
     }
 
     let dir = tempfile::tempdir().unwrap();
-    let server = Server::start(&dir.path().join("kftune.sqlite"), dir.path().join("serve.log"), &[]);
+    let server = Server::start(&dir.path().join("kftune.sqlite"), &dir.path().join("serve.log"), &[]);
     // A second service that requires a token: the page must ask for it and then work.
     let guarded =
-        Server::start(&dir.path().join("guarded.sqlite"), dir.path().join("guarded.log"), &["--token", GUARD_TOKEN]);
+        Server::start(&dir.path().join("guarded.sqlite"), &dir.path().join("guarded.log"), &["--token", GUARD_TOKEN]);
     let base = server.base.clone();
     let client = reqwest::Client::new();
 

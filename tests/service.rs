@@ -2,12 +2,14 @@
 //! and a server killed with SIGKILL in the middle of a study, started again on the same
 //! database, finishes it with exactly those numbers, recomputing no finished GA run.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 
 use futures::StreamExt;
 use serde_json::{Value, json};
+
+mod common;
+use common::Server;
 
 fn kftune() -> Command {
     Command::new(env!("CARGO_BIN_EXE_kftune"))
@@ -15,42 +17,6 @@ fn kftune() -> Command {
 
 fn bundled() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/bundled-walk")
-}
-
-/// A running `kftune serve` and its base URL (read from its first line of output).
-struct Server {
-    child: Child,
-    base: String,
-}
-
-impl Server {
-    fn start(database: &Path) -> Self {
-        let mut child = kftune()
-            .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--lease-seconds", "1", "--database"])
-            .arg(format!("sqlite://{}", database.display()))
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("kftune serve starts");
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let base = line.trim().rsplit(' ').next().unwrap().to_string();
-        assert!(base.starts_with("http://127.0.0.1:"), "{line}");
-        Self { child, base }
-    }
-
-    /// SIGKILL: no shutdown, no lease released, whatever was in flight is lost.
-    fn kill(mut self) {
-        self.child.kill().unwrap();
-        self.child.wait().unwrap();
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 /// Follow a study's events until `stop` is true or the stream ends; returns the last event.
@@ -95,7 +61,8 @@ async fn a_study_survives_sigkill_and_matches_the_cli() {
     let reference: Value = serde_json::from_slice(&std::fs::read(&reference_path).unwrap()).unwrap();
 
     let database = dir.path().join("kftune.sqlite");
-    let server = Server::start(&database);
+    let log = dir.path().join("serve.log");
+    let server = Server::start(&database, &log, &["--lease-seconds", "1"]);
     let client = reqwest::Client::new();
     let trials: Value = client.get(format!("{}/api/trials", server.base)).send().await.unwrap().json().await.unwrap();
     assert_eq!(trials[0]["source"], "bundled", "the bundled trial is loaded on first start");
@@ -115,7 +82,7 @@ async fn a_study_survives_sigkill_and_matches_the_cli() {
     assert!((3..total).contains(&done_at_kill), "{at_kill}");
 
     // Start again on the same database: the lease expires, the study resumes and completes.
-    let server = Server::start(&database);
+    let server = Server::start(&database, &log, &["--lease-seconds", "1"]);
     let (state, _) = follow(&server.base, id, |_| false).await;
     assert_eq!(state, "completed");
     let result: Value =
