@@ -12,6 +12,32 @@ fn assert_error(body: &Value, code: &str) {
     assert!(body["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "{body}");
 }
 
+/// POST `path` over a plain TCP connection with the extra header lines `head` and the raw
+/// `body` bytes, then read the whole response (the request asks the server to close).
+/// Returns the status and the JSON body.
+async fn raw_exchange(app: &TestApp, path: &str, head: &str, body: &[u8]) -> (u16, Value) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let addr = app.base.trim_start_matches("http://");
+    let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let request = format!("POST {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{head}\r\n");
+    stream.write_all(request.as_bytes()).await.unwrap();
+    stream.write_all(body).await.unwrap();
+    let mut response = Vec::new();
+    tokio::time::timeout(std::time::Duration::from_secs(30), stream.read_to_end(&mut response))
+        .await
+        .expect("the server neither answered nor closed")
+        .unwrap();
+    let text = String::from_utf8_lossy(&response);
+    let status =
+        text.split(' ').nth(1).and_then(|s| s.parse().ok()).unwrap_or_else(|| panic!("no status line: {text}"));
+    // The body is one JSON object; its framing (length or chunks) does not matter here.
+    let json = match (text.find('{'), text.rfind('}')) {
+        (Some(a), Some(b)) => serde_json::from_str(&text[a..=b]).unwrap_or(Value::Null),
+        _ => Value::Null,
+    };
+    (status, json)
+}
+
 async fn counts(app: &TestApp) -> (usize, usize) {
     let (_, trials) = app.get_json("/api/trials").await;
     let (_, studies) = app.get_json("/api/studies").await;
@@ -97,29 +123,39 @@ async fn wrong_content_type_too_large_malformed_and_unknown() {
         let r = app.client.post(app.url(path)).body("hello").send().await.unwrap();
         assert_eq!(r.status().as_u16(), 415, "{path} without a content type");
     }
-    // 413: the bundled trial is over a 1 MiB limit, by multipart and as JSON.
+    // 413, declared: a Content-Length over the 1 MiB limit is refused from the headers alone,
+    // for multipart and for JSON. A raw exchange that sends only the headers makes this
+    // deterministic: an HTTP client still writing the body when the server answers and
+    // closes may see a broken pipe instead of the response.
+    for content_type in ["multipart/form-data; boundary=kftune", "application/json"] {
+        for path in ["/api/trials", "/api/studies"] {
+            let head = format!("Content-Type: {content_type}\r\nContent-Length: {}\r\n", 2 * 1024 * 1024);
+            let (status, body) = raw_exchange(&app, path, &head, b"").await;
+            assert_eq!(status, 413, "{path} {content_type}: {body}");
+            assert_error(&body, "payload_too_large");
+            assert!(body["error"]["message"].as_str().unwrap().contains("1048576"), "{body}");
+        }
+    }
+    // 413, streamed: a chunked body with no declared length is cut off at the limit. Sending
+    // exactly one byte too many (and no final chunk) leaves nothing unread on the server.
+    let over = 1024 * 1024 + 1;
+    let mut chunk = format!("{over:x}\r\n").into_bytes();
+    chunk.extend(std::iter::repeat_n(b' ', over));
+    chunk.extend(b"\r\n");
+    let head = "Content-Type: application/json\r\nTransfer-Encoding: chunked\r\n";
+    let (status, body) = raw_exchange(&app, "/api/studies", head, &chunk).await;
+    assert_eq!(status, 413, "{body}");
+    assert_error(&body, "payload_too_large");
+    // The same limit seen from an ordinary client sending the whole bundled trial.
     let r = app.client.post(app.url("/api/trials")).multipart(trial_form(&trial_files(&bundled_dir()))).send().await;
     match r {
         Ok(r) => {
             assert_eq!(r.status().as_u16(), 413);
-            let body: Value = r.json().await.unwrap();
-            assert_error(&body, "payload_too_large");
-            assert!(body["error"]["message"].as_str().unwrap().contains("1048576"), "{body}");
+            assert_error(&r.json().await.unwrap(), "payload_too_large");
         }
         // The server may answer 413 and close before the client finished sending.
         Err(e) => assert!(e.is_request() || e.is_body(), "{e}"),
     }
-    let big = "x".repeat(2 * 1024 * 1024);
-    let r = app
-        .client
-        .post(app.url("/api/studies"))
-        .header("content-type", "application/json")
-        .body(format!("{{\"pad\": \"{big}\"}}"))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 413);
-    assert_error(&r.json().await.unwrap(), "payload_too_large");
     // 400: not JSON.
     let r = app
         .client
