@@ -22,7 +22,10 @@ fn main() {
         "budget: {budget} evaluations per tuning run (the GA's default: population {}, {} generations, {} elites)",
         ga_config.population, ga_config.generations, ga_config.elites
     );
-    println!("{:<10} {:<6} {:<13} {:>10} {:>14} {:>10}", "filter", "cal", "method", "train", "validation", "± sd");
+    println!(
+        "{:<10} {:<6} {:<13} {:>10} {:>14} {:>10} {:>10}",
+        "filter", "cal", "method", "train", "validation", "± sd", "median"
+    );
     for calibration in ["cal1", "cal3"] {
         for filter in [FilterKind::Local, FilterKind::Matricial, FilterKind::Markovian] {
             let config = StudyConfig {
@@ -74,14 +77,22 @@ fn main() {
                     let m = mean(x);
                     (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (x.len() as f64 - 1.0).max(1.0)).sqrt()
                 };
+                // The median too: one seed's poor fit can move the mean a long way.
+                let median = {
+                    let mut v = val.clone();
+                    v.sort_by(f64::total_cmp);
+                    let n = v.len();
+                    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
+                };
                 println!(
-                    "{:<10} {:<6} {:<13} {:>10.3} {:>14.3} {:>10.3}",
+                    "{:<10} {:<6} {:<13} {:>10.3} {:>14.3} {:>10.3} {:>10.3}",
                     filter.name(),
                     calibration,
                     name,
                     mean(train),
                     mean(val),
-                    sd(val)
+                    sd(val),
+                    median
                 );
             }
         }

@@ -240,6 +240,43 @@ fn covariance_stays_symmetric_positive_definite_over_long_runs() {
     }
 }
 
+/// The Markovian filter at the corners of its default search space (σ²g at 1e-7 or 1e6 per
+/// segment, σ²e at 1e-5 or 1e2 per joint, the other variances at their extremes too): the
+/// fast kernel still follows the dense reference and P stays positive definite, so the wide
+/// σ²g range is safe to search.
+#[test]
+fn markovian_at_the_corners_of_its_bounds_follows_the_dense_reference() {
+    let bounds = optimizer::ga::space::Bounds::default();
+    let inputs = common::synthetic_inputs(21, 4, 3000);
+    let data = PreparedInputs::new(inputs.clone());
+    let conv = Conventions::default();
+    let pick = |(lo, hi): (f64, f64), bit: bool| if bit { hi } else { lo };
+    for corner in 0u32..16 {
+        let bit = |k: u32| (corner >> (k % 4)) & 1 == 1;
+        let segments = (0..4)
+            .map(|i| SegmentModel {
+                sigma2_g: pick(bounds.markovian_sigma2_g, bit(i)),
+                sigma2_bg: pick(bounds.sigma2_bg, bit(i + 1)),
+                tau_g: pick((0.05, bounds.tau_g.1), bit(i + 2)),
+                sigma2_a: pick(bounds.sigma2_a, bit(i + 3)),
+            })
+            .collect();
+        let sigma2_e = (0..inputs.joints.len()).map(|j| pick(bounds.sigma2_e, bit(j as u32 + 1))).collect();
+        let params = FilterParams::Markovian { segments, sigma2_e, zeta: 2.0, p_theta: None };
+        let reference = dense::run(&inputs, &params, &conv, 0, 3000, true);
+        for (k, p) in reference.covariances.iter().enumerate().step_by(53) {
+            assert!(p.clone().cholesky().is_some(), "corner {corner:04b} step {k}: P not positive definite");
+        }
+        let fast = trace(&data, &params, &conv, Run::cold(0, 3000));
+        let diff = max_abs_diff(&fast.estimate_deg, &reference.estimate_deg);
+        // In the interior the two agree to 1e-9 (above). Here P spans about fourteen decades
+        // (σ²g·T ≈ 2e4 deg² beside 1e-9), so the two orders of floating-point operations
+        // part by up to ~2e-5° (measured); an error in the algebra would show in degrees.
+        assert!(diff < 1e-4, "corner {corner:04b}: max |fast − dense| = {diff:e}");
+        assert!(fast.evaluation.segments.iter().all(|s| s.rmse_deg.is_finite()), "corner {corner:04b}");
+    }
+}
+
 #[test]
 fn batches_are_bit_identical_to_single_runs_on_every_instruction_set() {
     let inputs = common::synthetic_inputs(9, 4, 1000);

@@ -1,5 +1,5 @@
 //! Derivative-free alternatives to the GA, on the same [`Problem`] and evaluation budget,
-//! to show that the GA tunes well: pure random search and differential evolution
+//! to measure how well the GA tunes against them: pure random search and differential evolution
 //! (DE/rand/1/bin, Storn & Price).
 
 use super::problem::Problem;

@@ -5,12 +5,13 @@
 //!
 //! | parameter | bounds | why |
 //! |---|---|---|
-//! | σ²g (deg²/s) | 1e-7 … 1e4 | MEMS angle random walk is 1e-4…3e-3 deg²/s; tuned values go well below it when the gyro is trusted between updates, and far above it when σ²g absorbs scale and model errors during gait (the Markovian filter may rely on the joint rows instead of a segment's gyro) |
+//! | σ²g (deg²/s), Local and Matricial | 1e-7 … 1e4 | MEMS angle random walk is 1e-4…3e-3 deg²/s; tuned values go well below it when the gyro is trusted between updates, and far above it when σ²g absorbs scale and model errors during gait |
+//! | σ²g (deg²/s), Markovian (`markovian_sigma2_g`) | 1e-7 … 1e6 | the same, plus room to drop a segment's gyro: the joint rows can carry a segment from its neighbour, and on the bundled trial the shank and foot often prefer that. At 1e4 the upper bound decided 5–13 values per Markovian study (seeds 1–5, cold); above ≈1e5 the prediction variance of one step dwarfs every measurement variance and the cost no longer changes, so 1e6 reaches the plateau. Validation RMSE did not improve with it (docs/results.md, Bounds): the narrower range was a hidden regulariser, which a bound should not be. Widening the Local and Matricial range the same way made their GA runs worse (mean training RMSE 1.69 → 1.72°), so they keep 1e4 |
 //! | σ²bg (deg²/s³) | 1e-10 … 1e1 | from a bias that is constant over a window (in-run drift of MEMS gyros is 1e-6…1e-3) up to fast bias changes from temperature and velocity-dependent errors |
 //! | τg (s) | 0.02 … 1e4 | from a bias state that is white noise at 50 Hz (τg = T makes a = 1 − T/τg zero; below T the Euler discretisation F = I + A·T would flip its sign, so a study refuses a lower bound under the trial's sample period) to a bias constant over the trial |
 //! | σ²a (deg²) | 1e-3 … 1e4 | accelerometer-angle noise of a static MEMS sensor (≈0.1°) up to the tens of degrees motion adds during swing; a huge σ²a with a permissive ζ turns the update into a slow average of the accelerometer angle, which tuning often prefers |
 //! | ζ (m/s²), linear | 0.01 … 20 | ρ = \|‖a‖ − g\| is a few hundredths of m/s² at rest (noise), several m/s² in swing and up to ≈2 g at heel strike; 20 m/s² admits every sample, so ungated filters (often preferred with a large σ²a) are inside the range. The linear scale the SPEC asks for spends most genes on permissive values |
-//! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play |
+//! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play. Tuning sometimes drives σ²e to the lower bound (the joint row as a hard constraint); lowering the bound to 1e-7 moved those values onto the new bound (0–3 per Markovian study), so this is a direction without an interior optimum, not a bound set too tight, and the flag stays |
 //! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
 //!
@@ -111,7 +112,11 @@ impl ParameterSpace {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Bounds {
+    /// σ²g of the Local and Matricial filters.
     pub sigma2_g: (f64, f64),
+    /// σ²g of the Markovian filter, whose segments can be carried by the joint rows: it
+    /// needs room above `sigma2_g` to let go of a segment's gyro altogether.
+    pub markovian_sigma2_g: (f64, f64),
     pub sigma2_bg: (f64, f64),
     pub tau_g: (f64, f64),
     pub sigma2_a: (f64, f64),
@@ -125,6 +130,7 @@ impl Default for Bounds {
     fn default() -> Self {
         Self {
             sigma2_g: (1e-7, 1e4),
+            markovian_sigma2_g: (1e-7, 1e6),
             sigma2_bg: (1e-10, 1e1),
             tau_g: (0.02, 1e4),
             sigma2_a: (1e-3, 1e4),
@@ -141,6 +147,7 @@ impl Bounds {
     pub fn check(&self) -> Result<(), String> {
         let all = [
             ("sigma2_g", self.sigma2_g, true),
+            ("markovian_sigma2_g", self.markovian_sigma2_g, true),
             ("sigma2_bg", self.sigma2_bg, true),
             ("tau_g", self.tau_g, true),
             ("sigma2_a", self.sigma2_a, true),
@@ -178,8 +185,9 @@ impl FilterSpace {
     pub fn new(kind: FilterKind, segments: &[String], joints: &[String], bounds: &Bounds, tune_p_theta: bool) -> Self {
         let def = |name: String, (lo, hi): (f64, f64), scale| ParameterDef { name, lo, hi, scale };
         let mut p = Vec::new();
+        let sigma2_g = if kind == FilterKind::Markovian { bounds.markovian_sigma2_g } else { bounds.sigma2_g };
         let kalman_model = |p: &mut Vec<ParameterDef>, s: &str| {
-            p.push(def(format!("{s}.sigma2_g"), bounds.sigma2_g, Scale::Log));
+            p.push(def(format!("{s}.sigma2_g"), sigma2_g, Scale::Log));
             p.push(def(format!("{s}.sigma2_bg"), bounds.sigma2_bg, Scale::Log));
             p.push(def(format!("{s}.tau_g"), bounds.tau_g, Scale::Log));
             p.push(def(format!("{s}.sigma2_a"), bounds.sigma2_a, Scale::Log));
