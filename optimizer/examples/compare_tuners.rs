@@ -9,8 +9,10 @@ use optimizer::filters::{FilterKind, evaluate};
 use optimizer::ga::alternatives::{differential_evolution, random_search};
 use optimizer::ga::{Cancellation, FilterProblem, GaConfig, GeneticAlgorithm, NoObserver};
 use optimizer::numeric::SeededRng;
+use optimizer::study::result::mean_sd;
 use optimizer::study::{Initialisation, Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
+use statrs::statistics::{Data, Median};
 
 fn main() {
     let seeds: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(5);
@@ -72,26 +74,18 @@ fn main() {
                 rows[2].2.push(validate(&rs.best_genes));
             }
             for (name, train, val) in &rows {
-                let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
-                let sd = |x: &[f64]| {
-                    let m = mean(x);
-                    (x.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / (x.len() as f64 - 1.0).max(1.0)).sqrt()
-                };
+                let (train_mean, _) = mean_sd(train);
+                let (val_mean, val_sd) = mean_sd(val);
                 // The median too: one seed's poor fit can move the mean a long way.
-                let median = {
-                    let mut v = val.clone();
-                    v.sort_by(f64::total_cmp);
-                    let n = v.len();
-                    if n % 2 == 1 { v[n / 2] } else { 0.5 * (v[n / 2 - 1] + v[n / 2]) }
-                };
+                let median = Data::new(val.clone()).median();
                 println!(
                     "{:<10} {:<6} {:<13} {:>10.3} {:>14.3} {:>10.3} {:>10.3}",
                     filter.name(),
                     calibration,
                     name,
-                    mean(train),
-                    mean(val),
-                    sd(val),
+                    train_mean,
+                    val_mean,
+                    val_sd,
                     median
                 );
             }

@@ -25,6 +25,7 @@ use optimizer::inputs::{
 };
 use optimizer::numeric::{CubicSpline, SeededRng};
 use optimizer::trial::{SagittalMapping, SignedAxis};
+use statrs::statistics::{Data, Median};
 
 /// g of the reliability test (the product's default).
 const GRAVITY: f64 = 9.81;
@@ -78,10 +79,8 @@ fn percentile(xs: &[f64], q: f64) -> f64 {
     sorted[((q * (sorted.len() - 1) as f64).round() as usize).min(sorted.len() - 1)]
 }
 
-fn median(mut xs: Vec<f64>) -> f64 {
-    xs.sort_by(f64::total_cmp);
-    let n = xs.len();
-    if n % 2 == 1 { xs[n / 2] } else { 0.5 * (xs[n / 2 - 1] + xs[n / 2]) }
+fn median(xs: Vec<f64>) -> f64 {
+    Data::new(xs).median()
 }
 
 fn correlation(a: &[f64], b: &[f64]) -> f64 {
