@@ -995,3 +995,16 @@ fn the_shared_directory_lookup_reports_absence() {
     let missing = real::resolve_shared_dir(Some(&nowhere)).unwrap_err();
     assert!(missing.0.contains(real::SHARED_DIR_VARIABLE) && missing.0.contains("not a directory"), "{}", missing.0);
 }
+
+#[test]
+fn a_missing_data_set_skips_unless_required() {
+    let nowhere = std::env::temp_dir().join("kftune-no-shared-directory-here");
+    let read = |_: &std::path::Path| -> Result<(), String> { panic!("nothing should be read") };
+    assert!(matches!(real::load_from(Some(&nowhere), false, "broad-02", read), Loaded::Absent(_)));
+    let required = std::panic::catch_unwind(|| real::load_from(Some(&nowhere), true, "broad-02", read));
+    let message = required.err().and_then(|p| p.downcast::<String>().ok()).expect("a required data set panics");
+    assert!(message.contains(real::REQUIRE_SHARED_VARIABLE) && message.contains("broad-02"), "{message}");
+    for (value, expected) in [(None, false), (Some(""), false), (Some("0"), false), (Some("1"), true)] {
+        assert_eq!(real::shared_data_required(value.map(std::ffi::OsStr::new)), expected, "{value:?}");
+    }
+}

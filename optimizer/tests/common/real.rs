@@ -17,6 +17,16 @@ use std::path::{Path, PathBuf};
 /// The environment variable that overrides where the shared directory is looked for.
 pub const SHARED_DIR_VARIABLE: &str = "KFTUNE_SHARED_DIR";
 
+/// The environment variable that turns a missing data set from a skip into a failure. CI
+/// (`.ci/run`) sets it, because cargo hides a skipped test's message behind "ok".
+pub const REQUIRE_SHARED_VARIABLE: &str = "KFTUNE_REQUIRE_SHARED";
+
+/// Whether a missing data set must fail the test: [`REQUIRE_SHARED_VARIABLE`] set to
+/// anything but empty or `0`.
+pub fn shared_data_required(value: Option<&std::ffi::OsStr>) -> bool {
+    value.is_some_and(|v| !v.is_empty() && v != "0")
+}
+
 /// Why a data set is not available: a test prints this and returns (skips).
 #[derive(Debug)]
 pub struct Missing(pub String);
@@ -40,10 +50,10 @@ pub fn resolve_shared_dir(override_dir: Option<&Path>) -> Result<PathBuf, Missin
     }
 }
 
-/// The directory of one shared data set, e.g. `data_set_dir("gaitmap-walk")`.
-pub fn data_set_dir(name: &str) -> Result<PathBuf, Missing> {
-    let override_dir = std::env::var_os(SHARED_DIR_VARIABLE).map(PathBuf::from);
-    let dir = resolve_shared_dir(override_dir.as_deref())?.join("data").join(name);
+/// The directory of one shared data set, e.g. `data_set_dir(None, "gaitmap-walk")`, under
+/// the shared directory `override_dir` names (or the default one).
+pub fn data_set_dir(override_dir: Option<&Path>, name: &str) -> Result<PathBuf, Missing> {
+    let dir = resolve_shared_dir(override_dir)?.join("data").join(name);
     if dir.is_dir() { Ok(dir) } else { Err(Missing(format!("data set {} is absent", dir.display()))) }
 }
 
@@ -53,10 +63,26 @@ pub enum Loaded<T> {
     Absent(Missing),
 }
 
-/// Load a data set, turning an absent directory into [`Loaded::Absent`] and any load error
-/// into a panic naming the file.
+/// Load a data set from where the environment says ([`SHARED_DIR_VARIABLE`],
+/// [`REQUIRE_SHARED_VARIABLE`]); see [`load_from`].
 pub fn load<T>(name: &str, read: impl FnOnce(&Path) -> Result<T, String>) -> Loaded<T> {
-    match data_set_dir(name) {
+    let override_dir = std::env::var_os(SHARED_DIR_VARIABLE).map(PathBuf::from);
+    let required = shared_data_required(std::env::var_os(REQUIRE_SHARED_VARIABLE).as_deref());
+    load_from(override_dir.as_deref(), required, name, read)
+}
+
+/// Load a data set, turning an absent directory into [`Loaded::Absent`] — or into a panic
+/// when it is `required` — and any load error into a panic naming the file.
+pub fn load_from<T>(
+    override_dir: Option<&Path>,
+    required: bool,
+    name: &str,
+    read: impl FnOnce(&Path) -> Result<T, String>,
+) -> Loaded<T> {
+    match data_set_dir(override_dir, name) {
+        Err(missing) if required => {
+            panic!("{name}: {} and {REQUIRE_SHARED_VARIABLE} is set, so this test must not skip", missing.0)
+        }
         Err(missing) => Loaded::Absent(missing),
         Ok(dir) => match read(&dir) {
             Ok(data) => Loaded::Present(data),
