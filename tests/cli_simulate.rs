@@ -50,12 +50,16 @@ fn simulate_then_validate() {
 }
 
 #[test]
-fn a_trial_too_short_for_the_protocol_is_written_and_then_rejected_by_validate() {
+fn a_trial_too_short_for_the_default_protocol_is_written_and_then_rejected_by_validate_with_that_protocol() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("short");
     let run = kftune().args(["simulate", "--seed", "3", "--duration", "20", "--out"]).arg(&out).output().unwrap();
     assert!(run.status.success());
+    assert!(String::from_utf8_lossy(&run.stderr).contains("--trim 2 --starts 3"));
+    // It holds data, so it is a valid trial; the paper's protocol (trim 10 s) does not fit it.
     let check = kftune().arg("validate").arg(&out).output().unwrap();
+    assert_eq!(check.status.code(), Some(0));
+    let check = kftune().args(["validate", "--trim", "10", "--starts", "6"]).arg(&out).output().unwrap();
     assert_eq!(check.status.code(), Some(1));
 }
 

@@ -229,15 +229,6 @@ fn broken_trials_are_rejected_with_the_right_message() {
             |d| edit(d, "trial.toml", |t| t.replacen("format = \"raw\"", "format = \"physical\"", 1)),
             vec!["calibrations", "physical"],
         ),
-        (
-            "trial too short for the protocol",
-            |d| {
-                for f in ["imu.csv", "truth.csv"] {
-                    edit(d, f, |t| t.lines().take(1 + 50 * 30).collect::<Vec<_>>().join("\n") + "\n");
-                }
-            },
-            vec!["imu.csv", "30.0 s long", "needs at least 34.0 s"],
-        ),
     ];
     for (name, breaker, needles) in cases {
         let tmp = copy_bundled();
@@ -248,6 +239,26 @@ fn broken_trials_are_rejected_with_the_right_message() {
         // The rest of the trial is fine: no unrelated noise beyond the edit's consequences.
         assert!(problems.len() <= 6, "{name}: {} problems: {:#?}", problems.len(), problems);
     }
+}
+
+#[test]
+fn length_is_judged_only_against_a_protocol_given_to_import() {
+    // SPEC §3: import alone checks that the trial holds data; the study's protocol (not a
+    // default the user did not choose) judges its length.
+    let tmp = copy_bundled();
+    for f in ["imu.csv", "truth.csv"] {
+        edit(tmp.path(), f, |t| t.lines().take(1 + 50 * 30).collect::<Vec<_>>().join("\n") + "\n");
+    }
+    assert_eq!(import_dir(tmp.path(), &ImportOptions::default()).unwrap().len(), 50 * 30);
+    let protocol = Some(optimizer::protocol::Protocol::default());
+    let e = import_dir(tmp.path(), &ImportOptions { protocol }).unwrap_err();
+    assert_problem(&e.problems, &["imu.csv", "30.0 s long", "needs at least 34.0 s"]);
+    // Too few rows to hold data is still refused.
+    let tmp = copy_bundled();
+    for f in ["imu.csv", "truth.csv"] {
+        edit(tmp.path(), f, |t| t.lines().take(3).collect::<Vec<_>>().join("\n") + "\n");
+    }
+    assert_problem(&problems_of(tmp.path()), &["imu.csv", "at least 4 rows"]);
 }
 
 #[test]

@@ -4,5 +4,6 @@ pub mod anova;
 pub mod bench;
 pub mod serve;
 pub mod simulate;
+pub mod study_flags;
 pub mod tune;
 pub mod validate;

@@ -29,6 +29,9 @@ pub struct SimulateArgs {
     /// Leave out white noise and bias instability of the IMUs (quantisation remains).
     #[arg(long)]
     pub no_sensor_noise: bool,
+    /// Leave out the joint sensors (no joints.csv): a trial only the non-Markovian filters can tune.
+    #[arg(long)]
+    pub no_joints: bool,
     /// Write into a non-empty directory, replacing the files the trial consists of.
     #[arg(long)]
     pub force: bool,
@@ -57,17 +60,20 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
         }
     }
     let start = std::time::Instant::now();
-    let trial = simulate(&config);
+    let mut trial = simulate(&config);
+    if args.no_joints {
+        trial.drop_joints();
+    }
     trial.write(&args.out).with_context(|| format!("cannot write the trial to {}", args.out.display()))?;
     let n = trial.imu_time_s.len();
     let simplified = trial.calibrations.iter().filter(|(_, c)| c.protocol == "simplified").count();
     println!(
-        "wrote {}: synthetic trial {}, {:.1} s, {n} IMU samples at {} Hz (4 segments, raw counts), joints at {} Hz, optical reference at {} Hz, truth, {} calibrations ({simplified} simplified, {} complex), {} clipped samples, in {:.0} ms",
+        "wrote {}: synthetic trial {}, {:.1} s, {n} IMU samples at {} Hz (4 segments, raw counts), {}, optical reference at {} Hz, truth, {} calibrations ({simplified} simplified, {} complex), {} clipped samples, in {:.0} ms",
         args.out.display(),
         trial.manifest.name,
         config.duration_s,
         config.imu_rate_hz,
-        config.potentiometer_rate_hz,
+        if args.no_joints { "no joints".to_string() } else { format!("joints at {} Hz", config.potentiometer_rate_hz) },
         config.optical_rate_hz,
         trial.calibrations.len(),
         trial.calibrations.len() - simplified,
@@ -76,7 +82,7 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
     );
     if config.duration_s < optimizer::protocol::Protocol::default().min_duration_s() {
         eprintln!(
-            "note: {} s is shorter than the study protocol needs ({} s); `kftune validate` will say so",
+            "note: {} s is shorter than the default study protocol needs ({} s); tune it with a shorter protocol (e.g. --trim 2 --starts 3)",
             config.duration_s,
             optimizer::protocol::Protocol::default().min_duration_s()
         );

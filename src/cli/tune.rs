@@ -8,8 +8,10 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use optimizer::filters::{FilterKind, Unreliable};
 use optimizer::ga::Cancellation;
-use optimizer::study::{Initialisation, Study, StudyConfig};
+use optimizer::study::{Initialisation, Study, StudyConfig, StudyError, StudyOverrides};
 use optimizer::trial::import::{ImportOptions, import_dir};
+
+use super::study_flags::{ProtocolFlags, problem_lines};
 
 #[derive(clap::Args)]
 pub struct TuneArgs {
@@ -38,12 +40,12 @@ pub struct TuneArgs {
     /// paper's pseudo-code).
     #[arg(long, value_parser = parse_unreliable)]
     pub unreliable: Option<Unreliable>,
-    /// Let the GA tune p_θ, the initial angle variance.
-    #[arg(long)]
-    pub tune_p_theta: bool,
-    /// A study configuration (JSON, the `config` object of a result); flags override it.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    /// Let the GA tune p_θ, the initial angle variance (`--tune-p-theta false` turns off a
+    /// config file's `true`).
+    #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    pub tune_p_theta: Option<bool>,
+    #[command(flatten)]
+    pub protocol: ProtocolFlags,
     /// Write the whole result as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -68,46 +70,35 @@ fn parse_unreliable(s: &str) -> Result<Unreliable, String> {
     }
 }
 
-/// The study configuration the flags describe.
-pub fn config_from(args: &TuneArgs) -> anyhow::Result<StudyConfig> {
-    let mut config: StudyConfig = match &args.config {
-        Some(p) => {
-            serde_json::from_str(&std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?)
-                .with_context(|| format!("{} is not a study configuration", p.display()))?
+impl TuneArgs {
+    /// The overrides the flags describe (the same type the API's study request becomes).
+    pub fn overrides(&self) -> StudyOverrides {
+        StudyOverrides {
+            filters: self.filters.clone(),
+            calibrations: self.calibrations.clone(),
+            population: self.population,
+            generations: self.generations,
+            seed: self.seed,
+            initialisation: self.init,
+            unreliable: self.unreliable,
+            tune_p_theta: self.tune_p_theta,
+            ..self.protocol.overrides()
         }
-        None => StudyConfig::default(),
-    };
-    if let Some(f) = &args.filters {
-        config.filters = f.clone();
     }
-    if let Some(c) = &args.calibrations {
-        config.calibrations = c.clone();
-    }
-    if let Some(p) = args.population {
-        config.ga.population = p;
-    }
-    if let Some(g) = args.generations {
-        config.ga.generations = g;
-    }
-    if let Some(s) = args.seed {
-        config.seed = s;
-    }
-    if let Some(i) = args.init {
-        config.initialisation = i;
-    }
-    if let Some(u) = args.unreliable {
-        config.conventions.unreliable = u;
-    }
-    if args.tune_p_theta {
-        config.tune_p_theta = true;
-    }
-    Ok(config)
+}
+
+/// The study configuration the flags describe: `--config` (or the defaults) with the flags
+/// applied by [`StudyOverrides::apply`].
+pub fn config_from(args: &TuneArgs) -> anyhow::Result<StudyConfig> {
+    Ok(args.overrides().applied_to(Some(args.protocol.base()?)))
 }
 
 pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     if let Some(t) = args.threads {
         rayon::ThreadPoolBuilder::new().num_threads(t).build_global().context("setting the thread count")?;
     }
+    // Read before the trials so a bad --config is reported without importing anything.
+    let config = config_from(&args)?;
     let mut trials = Vec::new();
     for dir in &args.trial_dirs {
         match import_dir(dir, &ImportOptions::default()) {
@@ -121,11 +112,13 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    let config = config_from(&args)?;
     let study = match Study::new(trials, config) {
         Ok(s) => s,
-        Err(e) => {
-            eprintln!("{e}");
+        Err(StudyError::Config(problems)) => {
+            eprintln!("invalid study: {} problem(s)", problems.len());
+            for line in problem_lines(&problems) {
+                eprintln!("  {line}");
+            }
             return Ok(ExitCode::from(1));
         }
     };
@@ -184,4 +177,65 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         println!("wrote {}", path.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        tune: TuneArgs,
+    }
+
+    /// The same overrides, given as `kftune tune` flags over `--config` and as the API's study
+    /// request over its `config`, give the same configuration.
+    #[test]
+    fn flags_and_the_api_request_resolve_to_the_same_config() {
+        let base = serde_json::json!({"seed": 3, "tune_p_theta": true, "protocol": {"trim_s": 5, "min_window_s": 1}});
+        let file = tempfile::NamedTempFile::new().unwrap();
+        std::fs::write(file.path(), base.to_string()).unwrap();
+        let cases: [(&[&str], serde_json::Value); 3] = [
+            (
+                &["--trim", "10%", "--starts", "3", "--spacing", "0.5", "--window", "6"],
+                serde_json::json!({"trim": "10%", "starts": 3, "spacing": 0.5, "window": 6.0}),
+            ),
+            (
+                &["--trim", "2", "--filters", "local,matricial", "--tune-p-theta", "false", "--init", "warm"],
+                serde_json::json!({"trim": 2, "filters": ["local", "matricial"], "tune_p_theta": false, "initialisation": "warm"}),
+            ),
+            (
+                &[
+                    "--population",
+                    "9",
+                    "--generations",
+                    "4",
+                    "--seed",
+                    "8",
+                    "--unreliable",
+                    "zero",
+                    "--calibrations",
+                    "cal2",
+                ],
+                serde_json::json!({"population": 9, "generations": 4, "seed": 8, "unreliable": "zero", "calibrations": ["cal2"]}),
+            ),
+        ];
+        for (flags, fields) in cases {
+            let mut argv = vec!["tune", "trial-dir", "--config", file.path().to_str().unwrap()];
+            argv.extend_from_slice(flags);
+            let args = Cli::try_parse_from(&argv).unwrap().tune;
+            let mut request = fields.clone();
+            request["trials"] = serde_json::json!([1]);
+            request["config"] = base.clone();
+            let request: api::routes::studies::CreateStudyRequest = serde_json::from_value(request).unwrap();
+            let from_flags = config_from(&args).unwrap();
+            assert_eq!(from_flags, request.resolved_config(), "{flags:?} vs {fields}");
+            assert_ne!(from_flags, StudyConfig::default(), "{flags:?} changed nothing");
+        }
+        // A bare --tune-p-theta still means true.
+        let args = Cli::try_parse_from(["tune", "d", "--tune-p-theta"]).unwrap().tune;
+        assert!(config_from(&args).unwrap().tune_p_theta);
+    }
 }

@@ -17,7 +17,9 @@ use axum::response::{IntoResponse, Response};
 use futures::Stream;
 use optimizer::filters::{Baseline, FilterKind, Unreliable, baseline_trace, trace};
 use optimizer::protocol::Protocol;
-use optimizer::study::{BaselineRecord, EvaluationRecord, Initialisation, ParameterSet, ResultRow, Study, StudyConfig};
+use optimizer::study::{
+    BaselineRecord, EvaluationRecord, Initialisation, ParameterSet, ResultRow, Study, StudyConfig, StudyOverrides, Trim,
+};
 use optimizer::trial::Trial;
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -61,41 +63,37 @@ pub struct CreateStudyRequest {
     pub unreliable: Option<Unreliable>,
     /// Let the GA tune p_θ too.
     pub tune_p_theta: Option<bool>,
+    /// Discarded at each end: seconds (a number) or a percentage of the trial (`"10%"`), as `--trim`.
+    #[schema(value_type = Option<Object>)]
+    pub trim: Option<Trim>,
+    /// Start points per half, as `--starts`.
+    pub starts: Option<usize>,
+    /// Seconds between start points, as `--spacing`.
+    pub spacing: Option<f64>,
+    /// Window length in seconds, as `--window`.
+    pub window: Option<f64>,
 }
 
 impl CreateStudyRequest {
     /// The configuration: `config` (or the defaults) with the flat fields applied, exactly
     /// as `kftune tune` applies its flags to `--config`.
     pub fn resolved_config(&self) -> StudyConfig {
-        let mut config = self.config.clone().unwrap_or_default();
-        if let Some(f) = &self.filters {
-            config.filters = f.clone();
-        }
-        if let Some(c) = &self.calibrations {
-            config.calibrations = c.clone();
-        }
-        if let Some(p) = self.population {
-            config.ga.population = p;
-        }
-        if let Some(g) = self.generations {
-            config.ga.generations = g;
-        }
-        if let Some(s) = self.seed {
-            config.seed = s;
-        }
-        if let Some(p) = self.protocol {
-            config.protocol = p;
-        }
-        if let Some(i) = self.initialisation {
-            config.initialisation = i;
-        }
-        if let Some(u) = self.unreliable {
-            config.conventions.unreliable = u;
-        }
-        if let Some(t) = self.tune_p_theta {
-            config.tune_p_theta = t;
-        }
-        config
+        let overrides = StudyOverrides {
+            filters: self.filters.clone(),
+            calibrations: self.calibrations.clone(),
+            population: self.population,
+            generations: self.generations,
+            seed: self.seed,
+            initialisation: self.initialisation,
+            unreliable: self.unreliable,
+            tune_p_theta: self.tune_p_theta,
+            protocol: self.protocol,
+            trim: self.trim,
+            starts: self.starts,
+            spacing: self.spacing,
+            window: self.window,
+        };
+        overrides.applied_to(self.config.clone())
     }
 }
 

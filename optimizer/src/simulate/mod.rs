@@ -225,6 +225,13 @@ impl SimulatedTrial {
         write_trial_dir(dir, &self.manifest, &self.tables, &self.calibrations)
     }
 
+    /// Leave out the joint sensors (no `joints.csv`, no `[joints]` section): a trial as a lab
+    /// without potentiometers exports it.
+    pub fn drop_joints(&mut self) {
+        self.manifest.joints = None;
+        self.tables.retain(|t| t.file != "joints.csv");
+    }
+
     /// A calibration holding the true models: converts the raw counts exactly (up to
     /// quantisation and noise).
     pub fn exact_calibration(&self) -> CalibrationFile {

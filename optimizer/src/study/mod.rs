@@ -10,6 +10,7 @@
 //! paths compute the same numbers.
 
 pub mod config;
+pub mod overrides;
 pub mod result;
 pub mod statistics;
 pub mod table;
@@ -21,6 +22,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 pub use config::{CalibrationFactor, ConfigProblem, Initialisation, StatisticsConfig, StudyConfig};
+pub use overrides::{StudyOverrides, Trim};
 pub use result::{
     BaselineRecord, EvaluationRecord, ParameterSet, ResultRow, STUDY_FORMAT_VERSION, StudyResult, TrialSummary,
 };
@@ -82,26 +84,143 @@ pub struct Study {
     runs: Vec<GaRunSpec>,
 }
 
+/// The most GA runs one study may plan (trials × filters × calibrations × start points):
+/// each is a stored GA state and a job step, so one request must not ask for millions.
+pub const MAX_GA_RUNS: usize = 10_000;
+
+/// Whether `config.filters` is the default set ([`StudyConfig::default`]'s), which adapts to
+/// what the trials support instead of being refused.
+fn is_default_filter_set(filters: &[FilterKind]) -> bool {
+    filters == FilterKind::ALL
+}
+
+/// Why the Markovian filter cannot run on trials with these segments and joints, if it cannot.
+fn markovian_unsupported(segments: &[String], joints: &[String]) -> Option<String> {
+    if joints.is_empty() {
+        Some("the Markovian filter needs joint sensors and the trial has none".into())
+    } else if segments.len() > crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS {
+        Some(format!(
+            "the Markovian filter supports at most {} segments, the trial has {}",
+            crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS,
+            segments.len()
+        ))
+    } else {
+        None
+    }
+}
+
+/// The filters a study of `trials` tunes when none were chosen: every filter the trials
+/// support (SPEC §3: no joint sensors → no Markovian). Also the reason for anything left out.
+pub fn default_filters(trials: &[Trial]) -> (Vec<FilterKind>, Option<String>) {
+    let Some(first) = trials.first() else { return (FilterKind::ALL.to_vec(), None) };
+    let segments: Vec<String> = first.segments.iter().map(|s| s.name.clone()).collect();
+    let joints: Vec<String> = first.joints.iter().map(|j| j.name.clone()).collect();
+    match markovian_unsupported(&segments, &joints) {
+        None => (FilterKind::ALL.to_vec(), None),
+        Some(why) => (
+            FilterKind::ALL.iter().copied().filter(|f| *f != FilterKind::Markovian).collect(),
+            Some(format!(
+                "The Markovian filter is not in this study: {}.",
+                why.replacen("the Markovian filter ", "it ", 1)
+            )),
+        ),
+    }
+}
+
 impl Study {
     /// Check `config` against `trials` and prepare everything the GA runs read. Every
-    /// problem is reported, each naming its field.
-    pub fn new(trials: Vec<Trial>, config: StudyConfig) -> Result<Self, StudyError> {
-        let mut problems = config.check();
-        let mut push = |field: &str, message: String| problems.push(ConfigProblem { field: field.into(), message });
-        if trials.is_empty() {
-            push("trials", "expected at least one trial".into());
+    /// problem is reported, each naming its field. The default filter set becomes the set
+    /// the trials support ([`default_filters`]).
+    pub fn new(trials: Vec<Trial>, mut config: StudyConfig) -> Result<Self, StudyError> {
+        if is_default_filter_set(&config.filters) {
+            config.filters = default_filters(&trials).0;
+        }
+        let problems = Self::check(&trials, &config);
+        if !problems.is_empty() {
             return Err(StudyError::Config(problems));
         }
+        let calibrations = Self::chosen_calibrations(&trials[0], &config);
+        let layouts = trials
+            .iter()
+            .map(|t| config.protocol.layout(t.len(), t.sample_rate_hz))
+            .collect::<Result<Vec<_>, _>>()
+            .expect("Study::check laid every trial out");
+        let prepared = Self::prepare(&trials, &calibrations, &config).map_err(StudyError::Config)?;
+        let segments: Vec<String> = trials[0].segments.iter().map(|s| s.name.clone()).collect();
+        let joints: Vec<String> = trials[0].joints.iter().map(|j| j.name.clone()).collect();
+        let spaces = config
+            .filters
+            .iter()
+            .map(|&k| (k, FilterSpace::new(k, &segments, &joints, &config.bounds, config.tune_p_theta)))
+            .collect();
+        let runs = Self::plan_runs(trials.len(), &calibrations, &config);
+        Ok(Self { config, trials, layouts, calibrations, prepared, spaces, runs })
+    }
+
+    /// Every problem of `config` on its own and against `trials` (without preparing any
+    /// inputs): what `kftune validate --config` reports, and what `Study::new` refuses.
+    pub fn check(trials: &[Trial], config: &StudyConfig) -> Vec<ConfigProblem> {
+        let fitted;
+        let config = if is_default_filter_set(&config.filters) {
+            fitted = StudyConfig { filters: default_filters(trials).0, ..config.clone() };
+            &fitted
+        } else {
+            config
+        };
+        let mut problems = config.check();
+        if trials.is_empty() {
+            problems.push(ConfigProblem { field: "trials".into(), message: "expected at least one trial".into() });
+            return problems;
+        }
+        Self::check_trials_match(trials, &mut problems);
+        Self::check_calibrations(trials, config, &mut problems);
+        Self::check_filters(trials, config, &mut problems);
+        if problems.iter().all(|p| !p.field.starts_with("protocol")) {
+            Self::check_layouts(trials, config, &mut problems);
+        }
+        if problems.is_empty() {
+            let runs = trials.len()
+                * config.filters.len()
+                * Self::chosen_calibrations(&trials[0], config).len()
+                * config.protocol.start_count;
+            if runs > MAX_GA_RUNS {
+                problems.push(ConfigProblem {
+                    field: "protocol.start_count".into(),
+                    message: format!(
+                        "the study would plan {runs} GA runs ({} trials × {} filters × calibrations × {} starts); at most {MAX_GA_RUNS} are allowed",
+                        trials.len(),
+                        config.filters.len(),
+                        config.protocol.start_count
+                    ),
+                });
+            }
+        }
+        problems
+    }
+
+    /// Trials of one study share segments and joints, and have distinct names (a GA run's
+    /// random stream derives from its trial's name).
+    fn check_trials_match(trials: &[Trial], problems: &mut Vec<ConfigProblem>) {
         let first = &trials[0];
-        let segments: Vec<String> = first.segments.iter().map(|s| s.name.clone()).collect();
-        let joints: Vec<String> = first.joints.iter().map(|j| j.name.clone()).collect();
-        for (t, trial) in trials.iter().enumerate().skip(1) {
-            let s: Vec<String> = trial.segments.iter().map(|s| s.name.clone()).collect();
-            let j: Vec<String> = trial.joints.iter().map(|j| j.name.clone()).collect();
-            if s != segments || j != joints {
-                push(
-                    &format!("trials[{t}]"),
-                    format!(
+        let segments: Vec<&str> = first.segments.iter().map(|s| s.name.as_str()).collect();
+        let joints: Vec<&str> = first.joints.iter().map(|j| j.name.as_str()).collect();
+        let mut names = BTreeMap::new();
+        for (t, trial) in trials.iter().enumerate() {
+            if let Some(earlier) = names.insert(trial.name.as_str(), t) {
+                problems.push(ConfigProblem {
+                    field: format!("trials[{t}]"),
+                    message: format!(
+                        "trial name {:?} is also the name of trials[{earlier}]; the trials of a study need distinct names (each GA run's random stream derives from its trial's name) — rename one in its manifest",
+                        trial.name
+                    ),
+                });
+            }
+            let s: Vec<&str> = trial.segments.iter().map(|s| s.name.as_str()).collect();
+            let j: Vec<&str> = trial.joints.iter().map(|j| j.name.as_str()).collect();
+            if t > 0 && (s != segments || j != joints) {
+                problems.push(ConfigProblem {
+                    field: format!("trials[{t}]"),
+                    message: format!(
                         "trials of one study need the same segments and joints; {} has segments [{}] and joints [{}], {} has [{}] and [{}]",
                         first.name,
                         segments.join(", "),
@@ -110,65 +229,76 @@ impl Study {
                         s.join(", "),
                         j.join(", ")
                     ),
-                );
+                });
             }
         }
-        let available = first.calibration_names();
-        let calibrations = if config.calibrations.is_empty() { available.clone() } else { config.calibrations.clone() };
+    }
+
+    /// The calibrations a study uses: the configured ones, or all the first trial carries.
+    fn chosen_calibrations(first: &Trial, config: &StudyConfig) -> Vec<String> {
+        if config.calibrations.is_empty() { first.calibration_names() } else { config.calibrations.clone() }
+    }
+
+    fn check_calibrations(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
+        let calibrations = Self::chosen_calibrations(&trials[0], config);
         for (t, trial) in trials.iter().enumerate() {
             let names = trial.calibration_names();
             for c in &calibrations {
                 if !names.contains(c) {
-                    push(
-                        "calibrations",
-                        format!(
+                    problems.push(ConfigProblem {
+                        field: "calibrations".into(),
+                        message: format!(
                             "trial {} (trials[{t}]) has no calibration {c:?}; it has {}",
                             trial.name,
                             names.join(", ")
                         ),
-                    );
+                    });
                 }
             }
         }
         if trials.iter().any(|t| config.bounds.tau_g.0 < t.dt()) {
             let dt = trials.iter().map(|t| t.dt()).fold(0.0, f64::max);
-            push(
-                "bounds.tau_g",
-                format!(
+            problems.push(ConfigProblem {
+                field: "bounds.tau_g".into(),
+                message: format!(
                     "the lower bound {} s is below the sample period {dt} s: F = I + A·T needs τg ≥ T (so 1 − T/τg ≥ 0)",
                     config.bounds.tau_g.0
                 ),
-            );
+            });
         }
-        if config.filters.contains(&FilterKind::Markovian) && joints.is_empty() {
-            push("filters", "the Markovian filter needs joint sensors and the trial has none".into());
-        }
+    }
+
+    fn check_filters(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
+        let segments: Vec<String> = trials[0].segments.iter().map(|s| s.name.clone()).collect();
+        let joints: Vec<String> = trials[0].joints.iter().map(|j| j.name.clone()).collect();
         if config.filters.contains(&FilterKind::Markovian)
-            && segments.len() > crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS
+            && let Some(why) = markovian_unsupported(&segments, &joints)
         {
-            push(
-                "filters",
-                format!(
-                    "the Markovian filter supports at most {} segments, the trial has {}",
-                    crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS,
-                    segments.len()
-                ),
-            );
+            problems.push(ConfigProblem { field: "filters".into(), message: why });
         }
-        let mut layouts = Vec::new();
+    }
+
+    /// Each trial is long enough for the study's protocol (SPEC §3: judged here, against the
+    /// study's own protocol, not at import).
+    fn check_layouts(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
         for (t, trial) in trials.iter().enumerate() {
-            match config.protocol.layout(trial.len(), trial.sample_rate_hz) {
-                Ok(l) => layouts.push(l),
-                Err(m) => push(&format!("protocol (trials[{t}] {})", trial.name), m),
+            if let Err(m) = config.protocol.layout(trial.len(), trial.sample_rate_hz) {
+                problems.push(ConfigProblem { field: format!("protocol (trials[{t}] {})", trial.name), message: m });
             }
         }
-        if !problems.is_empty() {
-            return Err(StudyError::Config(problems));
-        }
+    }
+
+    /// The prepared filter inputs of every (trial, calibration).
+    fn prepare(
+        trials: &[Trial],
+        calibrations: &[String],
+        config: &StudyConfig,
+    ) -> Result<BTreeMap<(usize, String), PreparedInputs>, Vec<ConfigProblem>> {
         let input_config = config.conventions.input_config();
         let mut prepared = BTreeMap::new();
+        let mut problems = Vec::new();
         for (t, trial) in trials.iter().enumerate() {
-            for c in &calibrations {
+            for c in calibrations {
                 match physical_signals(trial, c) {
                     Ok(physical) => {
                         prepared.insert(
@@ -176,36 +306,37 @@ impl Study {
                             PreparedInputs::new(FilterInputs::new(trial, &physical, input_config)),
                         );
                     }
-                    Err(ps) => {
-                        for p in ps {
-                            problems.push(ConfigProblem {
-                                field: format!("calibrations ({})", trial.name),
-                                message: p.to_string(),
-                            });
-                        }
-                    }
+                    Err(ps) => problems.extend(ps.into_iter().map(|p| ConfigProblem {
+                        field: format!("calibrations ({})", trial.name),
+                        message: p.to_string(),
+                    })),
                 }
             }
         }
-        if !problems.is_empty() {
-            return Err(StudyError::Config(problems));
-        }
-        let spaces = config
-            .filters
-            .iter()
-            .map(|&k| (k, FilterSpace::new(k, &segments, &joints, &config.bounds, config.tune_p_theta)))
-            .collect();
+        if problems.is_empty() { Ok(prepared) } else { Err(problems) }
+    }
+
+    /// The GA runs in their fixed order: trial, filter, calibration, start.
+    fn plan_runs(trials: usize, calibrations: &[String], config: &StudyConfig) -> Vec<GaRunSpec> {
         let mut runs = Vec::new();
-        for t in 0..trials.len() {
+        for t in 0..trials {
             for &filter in &config.filters {
-                for c in &calibrations {
+                for c in calibrations {
                     for start in 0..config.protocol.start_count {
                         runs.push(GaRunSpec { index: runs.len(), trial: t, filter, calibration: c.clone(), start });
                     }
                 }
             }
         }
-        Ok(Self { config, trials, layouts, calibrations, prepared, spaces, runs })
+        runs
+    }
+
+    /// Notes every result of this study carries about how it was set up.
+    fn setup_notes(&self) -> Vec<String> {
+        match default_filters(&self.trials).1 {
+            Some(note) if !self.config.filters.contains(&FilterKind::Markovian) => vec![note],
+            _ => Vec::new(),
+        }
     }
 
     /// The GA runs, in a fixed order.
@@ -327,7 +458,9 @@ impl Study {
     pub fn assemble(&self, mut results: Vec<GaRunResult>) -> StudyResult {
         results.sort_by_key(|r| r.spec.index);
         assert_eq!(results.len(), self.runs.len(), "every GA run must be finished before assembly");
-        result::assemble(self, &results)
+        let mut result = result::assemble(self, &results);
+        result.notes.extend(self.setup_notes());
+        result
     }
 
     /// Basic facts of a trial for the result.
@@ -413,5 +546,76 @@ impl Study {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::protocol::Protocol;
+    use crate::trial::import::{ImportOptions, import_dir};
+
+    /// A simulated trial of `seconds`, imported as a study reads it.
+    fn trial(seed: u64, seconds: f64, joints: bool) -> Trial {
+        let mut config = crate::simulate::SimulationConfig::new(seed);
+        config.duration_s = seconds;
+        let mut simulated = crate::simulate::simulate(&config);
+        if !joints {
+            simulated.drop_joints();
+        }
+        let dir = tempfile::tempdir().unwrap();
+        simulated.write(dir.path()).unwrap();
+        import_dir(dir.path(), &ImportOptions::default()).unwrap()
+    }
+
+    fn fields(e: StudyError) -> Vec<String> {
+        let StudyError::Config(problems) = e;
+        problems.into_iter().map(|p| p.field).collect()
+    }
+
+    #[test]
+    fn two_trials_of_one_name_are_refused_since_they_would_share_ga_streams() {
+        let a = trial(41, 8.0, true);
+        let mut b = trial(42, 8.0, true);
+        let protocol = Protocol { trim_s: 0.5, start_count: 2, window_s: Some(2.0), ..Protocol::default() };
+        let config = StudyConfig { protocol, calibrations: vec!["cal1".into()], ..StudyConfig::default() };
+        assert!(Study::new(vec![a.clone(), b.clone()], config.clone()).is_ok());
+        b.name = a.name.clone();
+        let e = Study::new(vec![a, b], config).err().expect("refused");
+        assert_eq!(fields(e), ["trials[1]"]);
+    }
+
+    #[test]
+    fn a_study_of_more_than_max_ga_runs_is_refused_before_preparing_anything() {
+        // 100 starts × 4 filters × 4 calibrations × 7 trials = 11 200 runs.
+        let trials: Vec<Trial> = (0..7).map(|i| trial(50 + i, 4.5, true)).collect();
+        let protocol = Protocol {
+            trim_s: 0.0,
+            start_count: 100,
+            start_spacing_s: 0.0,
+            window_s: Some(2.0),
+            ..Protocol::default()
+        };
+        let config = StudyConfig { protocol, ..StudyConfig::default() };
+        let problems = Study::check(&trials, &config);
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert!(problems[0].message.contains("11200 GA runs"), "{problems:?}");
+        // Six trials (9 600 runs) are fine.
+        assert!(Study::check(&trials[..6], &config).is_empty());
+    }
+
+    #[test]
+    fn the_default_filter_set_follows_the_trial_and_an_explicit_markovian_is_refused() {
+        let no_joints = trial(43, 8.0, false);
+        let protocol = Protocol { trim_s: 0.5, start_count: 2, window_s: Some(2.0), ..Protocol::default() };
+        let config = StudyConfig { protocol, calibrations: vec!["cal1".into()], ..StudyConfig::default() };
+        let study = Study::new(vec![no_joints.clone()], config.clone()).unwrap();
+        assert_eq!(study.config.filters, [FilterKind::Local, FilterKind::Matricial, FilterKind::Complementary]);
+        assert_eq!(study.setup_notes().len(), 1);
+        let with_joints = Study::new(vec![trial(44, 8.0, true)], config.clone()).unwrap();
+        assert_eq!(with_joints.config.filters, FilterKind::ALL);
+        assert!(with_joints.setup_notes().is_empty());
+        let explicit = StudyConfig { filters: vec![FilterKind::Markovian], ..config };
+        assert_eq!(fields(Study::new(vec![no_joints], explicit).err().expect("refused")), ["filters"]);
     }
 }

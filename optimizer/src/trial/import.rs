@@ -22,16 +22,12 @@ use crate::numeric::CubicSpline;
 use crate::protocol::Protocol;
 
 /// What import checks beyond the data themselves.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct ImportOptions {
-    /// The protocol the trial must be long enough for (SPEC §7); `None` skips the check.
+    /// A protocol the trial must be long enough for (SPEC §7); `None` (the default) skips the
+    /// check: whether a trial is long enough is judged against the study's own protocol when
+    /// a study is set up (SPEC §3), never against a default the user did not choose.
     pub protocol: Option<Protocol>,
-}
-
-impl Default for ImportOptions {
-    fn default() -> Self {
-        Self { protocol: Some(Protocol::default()) }
-    }
 }
 
 /// The content of one file a manifest refers to.

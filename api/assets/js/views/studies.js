@@ -118,9 +118,39 @@ function newStudyForm(trials, ctx, onCreated) {
       calibrations.append(h("label", { title: c.protocol }, h("input", { type: "checkbox", name: "calibrations", value: c.name, checked: true }), c.name));
     }
   };
-  trialSelect.addEventListener("change", fillCalibrations);
+  // The filters the selected trial supports (SPEC §3): without joint sensors the Markovian
+  // filter is greyed out with the reason, as the service leaves it out of the default set.
+  const filterBoxes = FILTERS.map((f) => h("input", { type: "checkbox", name: "filters", value: f, checked: f !== "complementary" }));
+  const filterReason = h("div", { class: "small muted", dataset: { testid: "filter-reason" } });
+  const fitFilters = () => {
+    const trial = trials.find((t) => String(t.id) === trialSelect.value);
+    const noJoints = !!trial && (trial.summary.joints || []).length === 0;
+    const markovian = filterBoxes[FILTERS.indexOf("markovian")];
+    markovian.disabled = noJoints;
+    if (noJoints) markovian.checked = false;
+    const reason = noJoints ? "Markovian needs joint sensors; this trial has none." : "";
+    if (markovian.parentElement) markovian.parentElement.title = reason;
+    filterReason.textContent = reason;
+  };
+  trialSelect.addEventListener("change", () => {
+    fillCalibrations();
+    fitFilters();
+  });
   fillCalibrations();
   const number = (name, value, min) => h("label", {}, name, h("input", { type: "number", name, value, min, step: 1, required: true }));
+  // The protocol (SPEC §7, §13); left empty, the paper's. The service judges the trial's
+  // length against it and names the field when it does not fit.
+  const optional = (name, text, placeholder, attrs) =>
+    h("label", { title: text }, name, h("input", { name, placeholder, ...attrs }));
+  const protocol = h(
+    "fieldset",
+    {},
+    h("legend", {}, "Protocol"),
+    optional("trim", "Seconds (2) or percent of the trial (10%) discarded at each end", "10", { type: "text", size: 5 }),
+    optional("starts", "Start points per half", "6", { type: "number", min: 1, step: 1 }),
+    optional("spacing", "Seconds between start points", "1", { type: "number", min: 0, step: "any" }),
+    optional("window", "Window length, seconds (default: half − spread)", "auto", { type: "number", min: 0, step: "any" }),
+  );
   const form = h(
     "form",
     {
@@ -139,6 +169,12 @@ function newStudyForm(trials, ctx, onCreated) {
           seed: Number(data.get("seed")),
           initialisation: data.get("initialisation"),
         };
+        const trim = String(data.get("trim") || "").trim();
+        if (trim) body.trim = trim.endsWith("%") ? trim : Number(trim);
+        for (const name of ["starts", "spacing", "window"]) {
+          const value = String(data.get(name) || "").trim();
+          if (value) body[name] = Number(value);
+        }
         const button = form.querySelector("button");
         button.disabled = true;
         try {
@@ -153,13 +189,15 @@ function newStudyForm(trials, ctx, onCreated) {
       },
     },
     h("label", {}, "Trial", trialSelect),
-    h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f) => h("label", {}, h("input", { type: "checkbox", name: "filters", value: f, checked: f !== "complementary" }), label(f)))),
+    h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f, i) => h("label", {}, filterBoxes[i], label(f))), filterReason),
     calibrations,
+    protocol,
     number("population", 60, 4),
     number("generations", 60, 1),
     number("seed", 1, 0),
     h("label", {}, "Initialisation", h("select", { name: "initialisation" }, h("option", { value: "cold" }, "cold (paper)"), h("option", { value: "warm" }, "warm"))),
     h("button", { type: "submit" }, "Start study"),
   );
+  fitFilters();
   return h("div", {}, h("h2", {}, "Start a study"), form, status);
 }
