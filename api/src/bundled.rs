@@ -34,7 +34,7 @@ pub fn files() -> BTreeMap<String, Vec<u8>> {
 
 /// The bundled trial, imported from the embedded files like an upload.
 pub fn trial() -> optimizer::trial::Trial {
-    crate::routes::trials::import_uploaded(MANIFEST_NAME, MANIFEST, &files())
+    crate::service::trials::import_uploaded(MANIFEST_NAME, MANIFEST, &files())
         .expect("the bundled trial is valid (checked by the test suite)")
 }
 
@@ -42,7 +42,7 @@ pub fn trial() -> optimizer::trial::Trial {
 /// Returns the new record when it was inserted now.
 pub async fn load_once(store: &dyn Store) -> StoreResult<Option<TrialRecord>> {
     // Import parses and resamples the whole recording: CPU work, off the async runtime.
-    let new = tokio::task::spawn_blocking(|| crate::routes::trials::new_trial(&trial(), "bundled"))
+    let new = tokio::task::spawn_blocking(|| crate::service::trials::new_trial(&trial(), "bundled"))
         .await
         .map_err(|e| crate::store::StoreError::Corrupt(format!("importing the bundled trial panicked: {e}")))?
         .map_err(|e| crate::store::StoreError::Corrupt(format!("serialising the bundled trial: {e}")))?;

@@ -10,6 +10,10 @@
 //! `code` is stable and machine-readable, `message` is for people, `problems` (present for
 //! 422s) lists every problem found: for a trial the same list `kftune validate --json`
 //! prints (file, row, column, field, message), for a study configuration `{field, message}`.
+//!
+//! An internal error's detail (a database's error text, say) never reaches the client: it
+//! is logged with the request's id, and the 500 body carries only that id (`request_id`),
+//! which is also every response's `x-request-id` header.
 
 use axum::Json;
 use axum::http::{HeaderValue, StatusCode, header};
@@ -27,6 +31,8 @@ pub enum ApiError {
     #[error("missing or wrong API token")]
     Unauthorized,
     #[error("{0}")]
+    Forbidden(String),
+    #[error("{0}")]
     NotFound(String),
     #[error("{0}")]
     MethodNotAllowed(String),
@@ -42,9 +48,18 @@ pub enum ApiError {
     /// The study request was rejected; `problems` are `{field, message}` objects.
     #[error("{message}")]
     InvalidStudy { message: String, problems: Vec<Value> },
-    #[error("internal error: {0}")]
+    /// Too many requests of one kind in progress; retry after `retry_after_s` seconds.
+    #[error("{message}")]
+    Busy { message: String, retry_after_s: u64 },
+    /// The detail is logged with the request id, never sent.
+    #[error("internal error")]
     Internal(String),
 }
+
+/// The detail of an internal error, carried in the response's extensions from the handler
+/// to the middleware that logs it with the request id (and removed there).
+#[derive(Clone, Debug)]
+pub struct InternalDetail(pub String);
 
 /// The body of every error response.
 #[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
@@ -57,9 +72,12 @@ pub struct ErrorBody {
 pub struct ErrorDetail {
     /// Stable, machine-readable: `bad_request`, `unauthorized`, `not_found`,
     /// `method_not_allowed`, `conflict`, `payload_too_large`, `unsupported_media_type`,
-    /// `invalid_trial`, `invalid_study`, `internal`.
+    /// `invalid_trial`, `invalid_study`, `forbidden`, `busy`, `internal`.
     pub code: String,
     pub message: String,
+    /// The request's id (500 responses): the service log has the details under it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub request_id: Option<String>,
     /// Every problem found (422 responses only).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     #[schema(value_type = Vec<Object>)]
@@ -71,12 +89,14 @@ impl ApiError {
         match self {
             ApiError::BadRequest(_) => StatusCode::BAD_REQUEST,
             ApiError::Unauthorized => StatusCode::UNAUTHORIZED,
+            ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed(_) => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::InvalidTrial { .. } | ApiError::InvalidStudy { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::Busy { .. } => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -85,6 +105,7 @@ impl ApiError {
         match self {
             ApiError::BadRequest(_) => "bad_request",
             ApiError::Unauthorized => "unauthorized",
+            ApiError::Forbidden(_) => "forbidden",
             ApiError::NotFound(_) => "not_found",
             ApiError::MethodNotAllowed(_) => "method_not_allowed",
             ApiError::Conflict(_) => "conflict",
@@ -92,6 +113,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::InvalidTrial { .. } => "invalid_trial",
             ApiError::InvalidStudy { .. } => "invalid_study",
+            ApiError::Busy { .. } => "busy",
             ApiError::Internal(_) => "internal",
         }
     }
@@ -101,7 +123,9 @@ impl ApiError {
             ApiError::InvalidTrial { problems, .. } | ApiError::InvalidStudy { problems, .. } => problems.clone(),
             _ => Vec::new(),
         };
-        ErrorBody { error: ErrorDetail { code: self.code().into(), message: self.to_string(), problems } }
+        ErrorBody {
+            error: ErrorDetail { code: self.code().into(), message: self.to_string(), problems, request_id: None },
+        }
     }
 
     /// A 422 for a trial import failure, carrying every problem.
@@ -125,8 +149,7 @@ impl ApiError {
 
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
-        tracing::error!(error = %e, "storage failure");
-        ApiError::Internal(e.to_string())
+        ApiError::Internal(format!("storage: {e}"))
     }
 }
 
@@ -134,8 +157,17 @@ impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let status = self.status();
         let mut response = (status, Json(self.body())).into_response();
-        if matches!(self, ApiError::Unauthorized) {
-            response.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+        match self {
+            ApiError::Unauthorized => {
+                response.headers_mut().insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+            }
+            ApiError::Busy { retry_after_s, .. } => {
+                response.headers_mut().insert(header::RETRY_AFTER, HeaderValue::from(retry_after_s));
+            }
+            ApiError::Internal(detail) => {
+                response.extensions_mut().insert(InternalDetail(detail));
+            }
+            _ => {}
         }
         response
     }
@@ -147,6 +179,7 @@ pub fn from_status(status: StatusCode, detail: &str) -> ApiError {
     match status {
         StatusCode::BAD_REQUEST => ApiError::BadRequest(detail.to_string()),
         StatusCode::UNAUTHORIZED => ApiError::Unauthorized,
+        StatusCode::FORBIDDEN => ApiError::Forbidden(detail.to_string()),
         StatusCode::NOT_FOUND => ApiError::NotFound(detail.to_string()),
         StatusCode::METHOD_NOT_ALLOWED => ApiError::MethodNotAllowed(detail.to_string()),
         StatusCode::CONFLICT => ApiError::Conflict(detail.to_string()),

@@ -14,6 +14,11 @@
 //! with exactly the numbers of an uninterrupted run. When every run is done the study is
 //! assembled (validation, Table 1, statistics) and stored with its result.
 //!
+//! Storage failures (a full disk, an I/O error) are taken to be transient: the worker gives
+//! the job back, to be claimed again after a backoff ([`retry_delay`]), and resumes from
+//! the last saved generation; after [`MAX_STORAGE_RETRIES`] retries in a row the study
+//! fails. A problem with the study itself (its stored documents, its set-up) fails it at once.
+//!
 //! Stopping: a user's cancel, a lost lease and a shutdown all set the GA's `Cancellation`,
 //! which stops each run at the end of the generation in flight (whose state is saved).
 //! Then a cancelled study is marked `cancelled`; on shutdown the lease is released so the
@@ -108,14 +113,37 @@ enum Computed {
     /// The StudyResult as JSON, and the parameter rows.
     Result(String, Vec<ParameterRow>),
     Stopped,
-    Failed(String),
+    Failed(JobError),
+}
+
+/// Why a job could not be computed.
+#[derive(Debug)]
+enum JobError {
+    /// The study itself cannot be run (its stored documents, its set-up, a panic): it fails.
+    Study(String),
+    /// Storage failed (a full disk, an I/O error): likely transient, so the job is retried.
+    Storage(String),
+}
+
+impl From<String> for JobError {
+    fn from(message: String) -> Self {
+        JobError::Study(message)
+    }
 }
 
 /// How one GA run ended.
 enum RunOutcome {
     Done(Box<GaRunResult>),
     Stopped,
-    Failed(String),
+    Failed(JobError),
+}
+
+/// How often a job is given back after a storage failure before its study fails.
+pub const MAX_STORAGE_RETRIES: i64 = 5;
+
+/// The wait before retry `retries + 1` of a job: 2 s, doubling, at most 60 s.
+pub fn retry_delay(retries: i64) -> Duration {
+    Duration::from_secs(2u64.saturating_mul(1 << retries.clamp(0, 5)).min(60))
 }
 
 /// GA threads per worker thread asked for. A GA thread waits for its generation's commit
@@ -285,9 +313,19 @@ impl JobRunner {
             Computed::Result(result_json, parameter_sets) => {
                 self.store.end_job(worker, study_id, JobEnd::Completed { result_json, parameter_sets }, now).await
             }
-            Computed::Failed(error) => {
+            Computed::Failed(JobError::Study(error)) => {
                 tracing::error!(study_id, %error, "study failed");
-                self.store.end_job(worker, study_id, JobEnd::Failed { error: error.clone() }, now).await
+                self.store.end_job(worker, study_id, JobEnd::Failed { error }, now).await
+            }
+            Computed::Failed(JobError::Storage(error)) if job.retries < MAX_STORAGE_RETRIES => {
+                let delay = retry_delay(job.retries);
+                tracing::warn!(study_id, %error, retry = job.retries + 1, delay_s = delay.as_secs(), "storage failed; the study will be retried");
+                self.store.retry_job(worker, study_id, now, delay.as_millis() as i64).await
+            }
+            Computed::Failed(JobError::Storage(error)) => {
+                let error = format!("{error} (storage failed {} times in a row)", job.retries + 1);
+                tracing::error!(study_id, %error, "study failed");
+                self.store.end_job(worker, study_id, JobEnd::Failed { error }, now).await
             }
             Computed::Stopped => match control.cause() {
                 StopCause::UserCancel => self.store.end_job(worker, study_id, JobEnd::Cancelled, now).await,
@@ -308,32 +346,50 @@ impl JobRunner {
 
     /// Build the study, run its unfinished GA runs, and assemble the result.
     async fn compute(&self, job: &ClaimedJob, control: &RunControl) -> Computed {
-        let study_id = job.study_id;
-        let config: StudyConfig = match serde_json::from_str(&job.config_json) {
-            Ok(c) => c,
-            Err(e) => return Computed::Failed(format!("the stored configuration does not parse: {e}")),
+        let steps = async {
+            let study = self.set_up(job).await?;
+            let (done, todo, progress) = self.saved_runs(job.study_id, &study).await?;
+            match self.run_unfinished(job.study_id, &study, todo, progress, control).await? {
+                Some(finished) => self.assemble(study, done.into_iter().chain(finished).collect(), job).await,
+                None => Ok(Computed::Stopped),
+            }
         };
+        steps.await.unwrap_or_else(Computed::Failed)
+    }
+
+    /// The study of `job`: its stored configuration and trials, set up (inputs prepared) on
+    /// the GA pool.
+    async fn set_up(&self, job: &ClaimedJob) -> Result<Arc<Study>, JobError> {
+        let config: StudyConfig = serde_json::from_str(&job.config_json)
+            .map_err(|e| format!("the stored configuration does not parse: {e}"))?;
         let mut trials = Vec::new();
         for &id in &job.trial_ids {
             match self.store.trial_data(id).await {
-                Ok(Some(json)) => match serde_json::from_str::<Trial>(&json) {
-                    Ok(t) => trials.push(t),
-                    Err(e) => return Computed::Failed(format!("stored trial {id} does not parse: {e}")),
-                },
-                Ok(None) => return Computed::Failed(format!("trial {id} is gone")),
-                Err(e) => return Computed::Failed(format!("reading trial {id}: {e}")),
+                Ok(Some(json)) => trials.push(
+                    serde_json::from_str::<Trial>(&json)
+                        .map_err(|e| format!("stored trial {id} does not parse: {e}"))?,
+                ),
+                Ok(None) => return Err(format!("trial {id} is gone").into()),
+                Err(e) => return Err(JobError::Storage(format!("reading trial {id}: {e}"))),
             }
         }
         let pool = Arc::clone(&self.pool);
-        let study = match tokio::task::spawn_blocking(move || pool.install(|| Study::new(trials, config))).await {
-            Ok(Ok(s)) => Arc::new(s),
-            Ok(Err(e)) => return Computed::Failed(e.to_string()),
-            Err(e) => return Computed::Failed(format!("preparing the study panicked: {e}")),
-        };
-        let stored = match self.store.ga_runs(study_id, true).await {
-            Ok(r) => r,
-            Err(e) => return Computed::Failed(format!("reading the GA runs: {e}")),
-        };
+        match tokio::task::spawn_blocking(move || pool.install(|| Study::new(trials, config))).await {
+            Ok(Ok(s)) => Ok(Arc::new(s)),
+            Ok(Err(e)) => Err(e.to_string().into()),
+            Err(e) => Err(format!("preparing the study panicked: {e}").into()),
+        }
+    }
+
+    /// The stored GA runs of the study, checked against its plan: the results of the runs
+    /// that are done, the runs still to do (with the state to resume from, if saved), and
+    /// the progress so far.
+    async fn saved_runs(&self, study_id: i64, study: &Study) -> Result<SavedRuns, JobError> {
+        let stored = self
+            .store
+            .ga_runs(study_id, true)
+            .await
+            .map_err(|e| JobError::Storage(format!("reading the GA runs: {e}")))?;
         let plan = study.ga_runs();
         let matches = stored.len() == plan.len()
             && stored.iter().zip(plan).all(|(r, spec)| {
@@ -344,7 +400,7 @@ impl JobRunner {
                     && r.start_point == spec.start as i64
             });
         if !matches {
-            return Computed::Failed("the stored GA runs do not match the study's plan".into());
+            return Err(JobError::Study("the stored GA runs do not match the study's plan".into()));
         }
         let progress = Arc::new(ProgressTracker {
             generations_per_run: study.config.ga.generations as i64,
@@ -354,67 +410,85 @@ impl JobRunner {
         let mut todo: Vec<(GaRunSpec, Option<GaState>)> = Vec::new();
         for (record, spec) in stored.into_iter().zip(plan) {
             match (record.status, record.result, record.ga_state) {
-                (RunStatus::Done, Some(result), _) => match serde_json::from_str(&result) {
-                    Ok(r) => done.push(r),
-                    Err(e) => return Computed::Failed(format!("stored result of GA run {}: {e}", spec.index)),
-                },
+                (RunStatus::Done, Some(result), _) => done.push(
+                    serde_json::from_str(&result)
+                        .map_err(|e| format!("stored result of GA run {}: {e}", spec.index))?,
+                ),
                 (RunStatus::Done, None, _) => {
-                    return Computed::Failed(format!("GA run {} is done but has no result", spec.index));
+                    return Err(format!("GA run {} is done but has no result", spec.index).into());
                 }
-                (_, _, Some(state)) => match serde_json::from_str(&state) {
-                    Ok(s) => todo.push((spec.clone(), Some(s))),
-                    Err(e) => return Computed::Failed(format!("stored GA state of run {}: {e}", spec.index)),
-                },
+                (_, _, Some(state)) => todo.push((
+                    spec.clone(),
+                    Some(
+                        serde_json::from_str(&state)
+                            .map_err(|e| format!("stored GA state of run {}: {e}", spec.index))?,
+                    ),
+                )),
                 (_, _, None) => todo.push((spec.clone(), None)),
             }
         }
         if !todo.is_empty() {
             tracing::info!(study_id, done = done.len(), to_run = todo.len(), "running GA runs");
         }
-        let outcomes = {
-            let pool = Arc::clone(&self.pool);
-            let study = Arc::clone(&study);
-            let store = Arc::clone(&self.store);
-            let events = self.events.clone();
-            let worker = self.worker_id.clone();
-            let control = control.clone();
-            let handle = tokio::runtime::Handle::current();
-            let progress = Arc::clone(&progress);
-            let writer = GenerationWriter::start(Arc::clone(&store), worker.clone(), study_id, &handle);
-            tokio::task::spawn_blocking(move || {
-                let context = RunContext {
-                    progress: &progress,
-                    study_id,
-                    study: &study,
-                    store: &store,
-                    events,
-                    worker,
-                    control,
-                    handle,
-                    writer,
-                };
-                pool.install(|| todo.into_par_iter().map(|(spec, resume)| context.run_one(&spec, resume)).collect())
-            })
-            .await
-        };
-        let outcomes: Vec<RunOutcome> = match outcomes {
-            Ok(o) => o,
-            Err(e) => return Computed::Failed(format!("the GA runs panicked: {e}")),
-        };
+        Ok((done, todo, progress))
+    }
+
+    /// Run (or resume) `todo` on the GA pool, each saving its state after every generation.
+    /// Their results, or None when they were told to stop.
+    async fn run_unfinished(
+        &self,
+        study_id: i64,
+        study: &Arc<Study>,
+        todo: Vec<(GaRunSpec, Option<GaState>)>,
+        progress: Arc<ProgressTracker>,
+        control: &RunControl,
+    ) -> Result<Option<Vec<GaRunResult>>, JobError> {
+        let pool = Arc::clone(&self.pool);
+        let study = Arc::clone(study);
+        let store = Arc::clone(&self.store);
+        let events = self.events.clone();
+        let worker = self.worker_id.clone();
+        let run_control = control.clone();
+        let handle = tokio::runtime::Handle::current();
+        let writer = GenerationWriter::start(Arc::clone(&store), worker.clone(), study_id, &handle);
+        let outcomes: Vec<RunOutcome> = tokio::task::spawn_blocking(move || {
+            let context = RunContext {
+                progress: &progress,
+                study_id,
+                study: &study,
+                store: &store,
+                events,
+                worker,
+                control: run_control,
+                handle,
+                writer,
+            };
+            pool.install(|| todo.into_par_iter().map(|(spec, resume)| context.run_one(&spec, resume)).collect())
+        })
+        .await
+        .map_err(|e| format!("the GA runs panicked: {e}"))?;
+        let mut finished = Vec::new();
         let mut stopped = false;
         for outcome in outcomes {
             match outcome {
-                RunOutcome::Done(r) => done.push(*r),
+                RunOutcome::Done(r) => finished.push(*r),
                 RunOutcome::Stopped => stopped = true,
-                RunOutcome::Failed(msg) => return Computed::Failed(msg),
+                RunOutcome::Failed(msg) => return Err(msg),
             }
         }
-        if stopped || control.cancel.is_cancelled() {
-            return Computed::Stopped;
-        }
+        Ok((!stopped && !control.cancel.is_cancelled()).then_some(finished))
+    }
+
+    /// Validation, Table 1, statistics and the result's serialisation (CPU work, on the GA
+    /// pool), from every run's result.
+    async fn assemble(
+        &self,
+        study: Arc<Study>,
+        done: Vec<GaRunResult>,
+        job: &ClaimedJob,
+    ) -> Result<Computed, JobError> {
         let pool = Arc::clone(&self.pool);
         let trial_ids = job.trial_ids.clone();
-        // Validation, Table 1, statistics and the result's serialisation: CPU work.
         let assembled = tokio::task::spawn_blocking(move || {
             pool.install(|| {
                 let result = study.assemble(done);
@@ -424,12 +498,16 @@ impl JobRunner {
         })
         .await;
         match assembled {
-            Ok(Ok((json, rows))) => Computed::Result(json, rows),
-            Ok(Err(e)) => Computed::Failed(format!("serialising the result: {e}")),
-            Err(e) => Computed::Failed(format!("assembling the result panicked: {e}")),
+            Ok(Ok((json, rows))) => Ok(Computed::Result(json, rows)),
+            Ok(Err(e)) => Err(format!("serialising the result: {e}").into()),
+            Err(e) => Err(format!("assembling the result panicked: {e}").into()),
         }
     }
 }
+
+/// What [`JobRunner::saved_runs`] found: results of the runs that are done, the runs to do
+/// (with their saved states), and the progress.
+type SavedRuns = (Vec<GaRunResult>, Vec<(GaRunSpec, Option<GaState>)>, Arc<ProgressTracker>);
 
 /// The rows of `parameter_sets` for a completed study: `result.parameters` is in GA-run
 /// order (assembly sorts by run index), so it lines up with `study.ga_runs()`.
@@ -548,10 +626,10 @@ impl RunContext<'_> {
                 self.control.stop(StopCause::LeaseLost);
                 return RunOutcome::Stopped;
             }
-            Err(e) => return self.fail(format!("recording the start of GA run {index}: {e}")),
+            Err(e) => return self.fail(JobError::Storage(format!("recording the start of GA run {index}: {e}"))),
         }
         let mut last_saved = resumed_from;
-        let mut failure: Option<String> = None;
+        let mut failure: Option<JobError> = None;
         let mut observer = |state: &GaState| {
             let generation = state.generation as i64;
             // The resumed state is already stored.
@@ -561,7 +639,7 @@ impl RunContext<'_> {
             let json = match serde_json::to_string(state) {
                 Ok(j) => j,
                 Err(e) => {
-                    failure = Some(format!("serialising the GA state of run {index}: {e}"));
+                    failure = Some(format!("serialising the GA state of run {index}: {e}").into());
                     return Control::Stop;
                 }
             };
@@ -576,7 +654,7 @@ impl RunContext<'_> {
                     Control::Stop
                 }
                 Err(e) => {
-                    failure = Some(format!("saving the GA state of run {index}: {e}"));
+                    failure = Some(JobError::Storage(format!("saving the GA state of run {index}: {e}")));
                     Control::Stop
                 }
             }
@@ -596,12 +674,12 @@ impl RunContext<'_> {
                     .cloned()
                     .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                     .unwrap_or_else(|| "unknown panic".into());
-                return self.fail(format!("GA run {index} panicked: {msg}"));
+                return self.fail(format!("GA run {index} panicked: {msg}").into());
             }
         };
         let json = match serde_json::to_string(&result) {
             Ok(j) => j,
-            Err(e) => return self.fail(format!("serialising the result of GA run {index}: {e}")),
+            Err(e) => return self.fail(format!("serialising the result of GA run {index}: {e}").into()),
         };
         match self.block_on(self.store.finish_run(&self.worker, self.study_id, index, &json, now_ms())) {
             Ok(Fenced::Written) => {
@@ -612,13 +690,13 @@ impl RunContext<'_> {
                 self.control.stop(StopCause::LeaseLost);
                 RunOutcome::Stopped
             }
-            Err(e) => self.fail(format!("saving the result of GA run {index}: {e}")),
+            Err(e) => self.fail(JobError::Storage(format!("saving the result of GA run {index}: {e}"))),
         }
     }
 
-    fn fail(&self, msg: String) -> RunOutcome {
+    fn fail(&self, error: JobError) -> RunOutcome {
         self.control.stop(StopCause::Failure);
-        RunOutcome::Failed(msg)
+        RunOutcome::Failed(error)
     }
 
     fn progress_event(&self, progress: Progress) {

@@ -5,7 +5,10 @@
 //! Access: bound to a loopback address the service needs no credentials; bound to any other
 //! address it refuses to start without an API token, and then every request but `/healthz`
 //! must carry it as `Authorization: Bearer <token>`. A token given on loopback is required
-//! too.
+//! too. Without a token the service still answers only requests whose `Host` names it
+//! (loopback names, the bound address, `allowed_hosts`) and refuses writes from other
+//! origins, so a web page elsewhere can neither drive it (CSRF) nor read it through a
+//! rebound DNS name.
 //!
 //! Shutdown (Ctrl-C, SIGTERM, or [`ServerHandle::shutdown`]): the server stops accepting
 //! connections and ends event streams; the running study's GA runs stop at the end of their
@@ -32,7 +35,15 @@ pub struct ServerConfig {
     pub workers: usize,
     /// The API token; required to bind to a non-loopback address.
     pub token: Option<String>,
+    /// Largest request body (at least 1 byte).
     pub max_body_bytes: usize,
+    /// Trial uploads processed at once; more are refused with 503 and `Retry-After`.
+    pub max_uploads: usize,
+    /// Host names besides the loopback names and the bound address that a token-less
+    /// service answers to (e.g. a name in /etc/hosts).
+    pub allowed_hosts: Vec<String>,
+    /// Connection limit and timeouts.
+    pub connections: crate::connections::ConnectionLimits,
     /// Insert the bundled trial on the first start of a database.
     pub load_bundled: bool,
     /// Commit durability of the SQLite database.
@@ -49,6 +60,9 @@ impl ServerConfig {
             workers: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
             token: None,
             max_body_bytes: 64 * 1024 * 1024,
+            max_uploads: 2,
+            allowed_hosts: Vec::new(),
+            connections: crate::connections::ConnectionLimits::default(),
             load_bundled: true,
             sync: SyncMode::Full,
             timing: JobTiming::default(),
@@ -61,6 +75,11 @@ impl ServerConfig {
 pub struct RuntimeConfig {
     pub token: Option<String>,
     pub max_body_bytes: usize,
+    pub max_uploads: usize,
+    /// The longest pause between two pieces of a request body.
+    pub body_idle_timeout: std::time::Duration,
+    /// Host names (lower case, without port) a token-less service answers to.
+    pub allowed_hosts: Vec<String>,
 }
 
 /// Shared by every handler.
@@ -70,6 +89,9 @@ pub struct AppState {
     pub jobs: Arc<JobRunner>,
     pub events: EventHub,
     pub config: Arc<RuntimeConfig>,
+    /// One permit per trial upload in progress.
+    pub uploads: Arc<tokio::sync::Semaphore>,
+    pub request_ids: Arc<crate::routes::RequestIds>,
     /// Turns true when the service shuts down (ends event streams).
     pub shutdown: watch::Receiver<bool>,
 }
@@ -83,8 +105,16 @@ pub enum StartError {
     TokenRequired(SocketAddr),
     #[error("the API token must not be empty")]
     EmptyToken,
-    #[error("storage: {0}")]
-    Store(#[from] crate::store::StoreError),
+    #[error("the request body limit must be at least 1 byte")]
+    ZeroBodyLimit,
+    #[error("at least one upload must be allowed at a time")]
+    ZeroUploads,
+    // The store error is part of the message, not a `source`: it already carries sqlx's
+    // text, and a source chain would print it again under every cause.
+    #[error("cannot open the database {database}: {cause}")]
+    Open { database: String, cause: crate::store::StoreError },
+    #[error("cannot set up the database {database}: {cause}")]
+    Setup { database: String, cause: crate::store::StoreError },
     #[error("cannot listen on {0}: {1}")]
     Bind(SocketAddr, std::io::Error),
     #[error("cannot start the GA pool: {0}")]
@@ -138,6 +168,17 @@ async fn shutdown_signal() {
     }
 }
 
+/// The host names a token-less service answers to: the loopback names, the bound address
+/// and the configured extras, lower case.
+fn allowed_hosts(bound: SocketAddr, extra: &[String]) -> Vec<String> {
+    let mut hosts: Vec<String> = ["localhost", "127.0.0.1", "::1"].iter().map(|h| h.to_string()).collect();
+    hosts.push(bound.ip().to_string());
+    hosts.extend(extra.iter().map(|h| h.trim().to_ascii_lowercase()));
+    hosts.sort();
+    hosts.dedup();
+    hosts
+}
+
 /// Start the service: storage, bundled trial, job runner and HTTP server.
 pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
     if config.token.as_deref().is_some_and(|t| t.trim().is_empty()) {
@@ -146,11 +187,22 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
     if !config.bind.ip().is_loopback() && config.token.is_none() {
         return Err(StartError::TokenRequired(config.bind));
     }
-    let store = SqliteStore::connect_with(&config.database_url, config.sync).await?;
-    store.migrate().await?;
+    if config.max_body_bytes == 0 {
+        return Err(StartError::ZeroBodyLimit);
+    }
+    if config.max_uploads == 0 {
+        return Err(StartError::ZeroUploads);
+    }
+    let database = config.database_url.clone();
+    let store = SqliteStore::connect_with(&config.database_url, config.sync)
+        .await
+        .map_err(|cause| StartError::Open { database: database.clone(), cause })?;
+    store.migrate().await.map_err(|cause| StartError::Setup { database: database.clone(), cause })?;
     let store: Arc<dyn Store> = Arc::new(store);
     if config.load_bundled
-        && let Some(t) = crate::bundled::load_once(store.as_ref()).await?
+        && let Some(t) = crate::bundled::load_once(store.as_ref())
+            .await
+            .map_err(|cause| StartError::Setup { database: database.clone(), cause })?
     {
         tracing::info!(trial_id = t.id, name = %t.name, "bundled trial loaded");
     }
@@ -159,24 +211,25 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
         JobRunner::new(Arc::clone(&store), events.clone(), config.workers, config.timing).map_err(StartError::Pool)?,
     );
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
+    let listener = tokio::net::TcpListener::bind(config.bind).await.map_err(|e| StartError::Bind(config.bind, e))?;
+    let addr = listener.local_addr().map_err(|e| StartError::Bind(config.bind, e))?;
     let state = AppState {
         store,
         jobs: Arc::clone(&jobs),
         events,
-        config: Arc::new(RuntimeConfig { token: config.token.clone(), max_body_bytes: config.max_body_bytes }),
+        config: Arc::new(RuntimeConfig {
+            token: config.token.clone(),
+            max_body_bytes: config.max_body_bytes,
+            max_uploads: config.max_uploads,
+            body_idle_timeout: config.connections.body_idle_timeout,
+            allowed_hosts: allowed_hosts(addr, &config.allowed_hosts),
+        }),
+        uploads: Arc::new(tokio::sync::Semaphore::new(config.max_uploads)),
+        request_ids: Arc::new(crate::routes::RequestIds::new()),
         shutdown: shutdown_rx.clone(),
     };
-    let listener = tokio::net::TcpListener::bind(config.bind).await.map_err(|e| StartError::Bind(config.bind, e))?;
-    let addr = listener.local_addr().map_err(|e| StartError::Bind(config.bind, e))?;
     let app = crate::routes::router(state.clone());
-    let mut server_shutdown = shutdown_rx.clone();
-    let server = tokio::spawn(async move {
-        axum::serve(listener, app)
-            .with_graceful_shutdown(async move {
-                let _ = server_shutdown.wait_for(|stop| *stop).await;
-            })
-            .await
-    });
+    let server = tokio::spawn(crate::connections::serve(listener, app, config.connections, shutdown_rx.clone()));
     let worker = tokio::spawn(jobs.run(shutdown_rx));
     tracing::info!(%addr, "listening");
     Ok(ServerHandle { addr, state, shutdown: shutdown_tx, server, worker })

@@ -181,7 +181,8 @@ async fn a_study_interrupted_by_shutdown_resumes_with_the_same_numbers() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn twenty_concurrent_submissions_and_two_studies() {
-    let app = spawn_app().await;
+    // All twenty in flight at once (beyond the default upload slots, they would get 503).
+    let app = spawn_app_with(|c| c.max_uploads = 20).await;
     let files = trial_files(&bundled_dir());
     let submissions = (0..20).map(|_| {
         let client = app.client.clone();

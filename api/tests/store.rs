@@ -2,7 +2,10 @@
 //! fencing, cancellation and trial deletion. Times are given explicitly, so nothing here
 //! waits or depends on the clock. A second backend should pass the same checks.
 
+mod common;
+
 use api::store::*;
+use common::install_write_faults;
 
 async fn store_with_study(runs: i64) -> (SqliteStore, i64, i64) {
     let store = SqliteStore::connect("sqlite::memory:").await.unwrap();
@@ -182,4 +185,63 @@ async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease(
     store.claim_job("w2", 12_000, lease).await.unwrap().unwrap();
     let fenced = store.save_generations("w1", id, &batch, 12_100).await.unwrap();
     assert_eq!(fenced, vec![Fenced::LeaseLost; 3]);
+}
+
+fn small_trial(name: &str) -> NewTrial {
+    NewTrial { name: name.into(), source: "upload".into(), summary: serde_json::json!({}), trial_json: "{}".into() }
+}
+
+#[tokio::test]
+async fn writes_work_again_after_a_transient_write_failure() {
+    let dir = tempfile::tempdir().unwrap();
+    let url = format!("sqlite://{}", dir.path().join("kftune.sqlite").display());
+    let store = SqliteStore::connect(&url).await.unwrap();
+    store.migrate().await.unwrap();
+    install_write_faults(store.pool(), &["trials", "meta"]).await;
+    store.insert_trial(small_trial("before")).await.unwrap();
+    store.probe_write().await.unwrap();
+
+    sqlx::query("INSERT INTO fault VALUES ('trials'), ('meta')").execute(store.pool()).await.unwrap();
+    for _ in 0..4 {
+        let error = store.insert_trial(small_trial("during")).await.unwrap_err();
+        assert!(error.to_string().contains("disk is full"), "{error}");
+        assert!(store.probe_write().await.is_err(), "the write probe must see the failure");
+    }
+    store.ping().await.expect("reads still work");
+    sqlx::query("DELETE FROM fault").execute(store.pool()).await.unwrap();
+
+    // Every connection of the pool gets used; none may be stuck in a dead transaction.
+    for i in 0..24 {
+        store.insert_trial(small_trial(&format!("after {i}"))).await.unwrap_or_else(|e| panic!("write {i}: {e}"));
+    }
+    store.probe_write().await.unwrap();
+    assert_eq!(store.list_trials().await.unwrap().len(), 25);
+}
+
+#[tokio::test]
+async fn a_retried_job_is_claimable_after_its_delay_with_its_count() {
+    let (store, _, id) = store_with_study(1).await;
+    let job = store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    assert_eq!(job.retries, 0);
+    assert_eq!(store.retry_job("w1", id, 2_000, 5_000).await.unwrap(), Fenced::Written);
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
+    assert!(store.claim_job("w2", 6_999, 60_000).await.unwrap().is_none(), "claimed before its delay");
+    let job = store.claim_job("w2", 7_000, 60_000).await.unwrap().unwrap();
+    assert_eq!((job.claims, job.retries), (2, 1));
+    // Only the lease holder can give it back.
+    assert_eq!(store.retry_job("w1", id, 7_100, 5_000).await.unwrap(), Fenced::LeaseLost);
+}
+
+#[tokio::test]
+async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial() {
+    let (store, trial, id) = store_with_study(2).await;
+    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    assert!(store.delete_study(id).await.unwrap());
+    assert!(!store.delete_study(id).await.unwrap());
+    assert!(store.get_study(id).await.unwrap().is_none());
+    assert!(store.ga_runs(id, false).await.unwrap().is_empty());
+    // The worker that held it writes nothing more.
+    assert_eq!(store.save_generation("w1", id, 0, 1, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.end_job("w1", id, JobEnd::Cancelled, 1_200).await.unwrap(), Fenced::LeaseLost);
+    assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::Deleted));
 }

@@ -24,9 +24,23 @@ pub struct ServeArgs {
     /// API token, then required as `Authorization: Bearer TOKEN` on every request but /healthz.
     #[arg(long, env = "KFTUNE_API_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Largest request body, MiB.
-    #[arg(long, default_value_t = 64)]
+    /// Largest request body, MiB (at least 1).
+    #[arg(long, default_value_t = 64, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
     pub max_body_mb: usize,
+    /// Trial uploads processed at once; more are answered 503 with Retry-After.
+    #[arg(long, default_value_t = 2, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub max_uploads: usize,
+    /// Connections served at once; more wait to be accepted.
+    #[arg(long, default_value_t = 128, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..))]
+    pub max_connections: usize,
+    /// Seconds a client has to send a request's head; an idle keep-alive connection is
+    /// closed after as long.
+    #[arg(long, default_value_t = 10.0)]
+    pub header_timeout_seconds: f64,
+    /// A host name the service answers to besides localhost, 127.0.0.1, ::1 and the bound
+    /// address (without a token, requests naming any other host are refused). Repeatable.
+    #[arg(long = "allow-host", value_name = "NAME")]
+    pub allow_hosts: Vec<String>,
     /// Do not load the bundled trial into a new database.
     #[arg(long)]
     pub no_bundled: bool,
@@ -59,6 +73,9 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     if !(args.lease_seconds.is_finite() && args.lease_seconds >= 0.3) {
         anyhow::bail!("--lease-seconds must be at least 0.3, found {}", args.lease_seconds);
     }
+    if !(args.header_timeout_seconds.is_finite() && (0.1..=3600.0).contains(&args.header_timeout_seconds)) {
+        anyhow::bail!("--header-timeout-seconds must be between 0.1 and 3600, found {}", args.header_timeout_seconds);
+    }
     let mut config = ServerConfig::new(args.database);
     config.bind = args.bind;
     if let Some(w) = args.workers {
@@ -66,6 +83,10 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     }
     config.token = args.token;
     config.max_body_bytes = args.max_body_mb.saturating_mul(1024 * 1024);
+    config.max_uploads = args.max_uploads;
+    config.allowed_hosts = args.allow_hosts;
+    config.connections.max_connections = args.max_connections;
+    config.connections.header_read_timeout = Duration::from_secs_f64(args.header_timeout_seconds);
     config.load_bundled = !args.no_bundled;
     config.sync = args.sync;
     config.timing = JobTiming::with_lease(Duration::from_secs_f64(args.lease_seconds));

@@ -1,4 +1,5 @@
-//! `GET /healthz`: the process is up and its database answers. Never needs a token.
+//! `GET /healthz`: the process is up and its database answers *and can be written* (a read
+//! alone would keep saying ok on a full disk). Never needs a token.
 
 use axum::Json;
 use axum::extract::State;
@@ -12,6 +13,7 @@ use crate::server::AppState;
 pub struct Health {
     /// `ok` or `unavailable`.
     pub status: String,
+    /// `ok`, `cannot read` or `cannot write` (the details are in the service's log).
     pub database: String,
     pub version: String,
     /// This process's worker id (the lease owner name of the studies it runs).
@@ -21,11 +23,11 @@ pub struct Health {
 
 /// Liveness and database reachability.
 #[utoipa::path(get, path = "/healthz", tag = "health",
-    responses((status = 200, body = Health), (status = 503, description = "Database unreachable", body = Health)))]
+    responses((status = 200, body = Health), (status = 503, description = "Database unreachable or not writable", body = Health)))]
 pub async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
-    let (status, database) = match state.store.ping().await {
+    let (status, database) = match crate::service::health::database(&state).await {
         Ok(()) => (StatusCode::OK, "ok".to_string()),
-        Err(e) => (StatusCode::SERVICE_UNAVAILABLE, e.to_string()),
+        Err(problem) => (StatusCode::SERVICE_UNAVAILABLE, problem),
     };
     let health = Health {
         status: if status == StatusCode::OK { "ok" } else { "unavailable" }.into(),

@@ -1,5 +1,9 @@
-//! The HTTP surface: the router, the access check, and the rewriting of any error response
-//! made outside the handlers into the one JSON error shape.
+//! The HTTP surface: the router, the request id, the access checks (token; on a token-less
+//! service the `Host` and `Origin` rules), the body limits, and the rewriting of any error
+//! response made outside the handlers into the one JSON error shape.
+//!
+//! Layers, outermost first: request id → JSON errors (logs an internal error's detail under
+//! the request id) → trace → host and origin check → token → body idle timeout → body limit.
 //!
 //! One module per resource: [`trials`], [`studies`] (status, events, cancel, results,
 //! traces), [`parameters`] (cross-study queries), [`health`], and [`openapi`] (the document
@@ -14,16 +18,48 @@ pub mod trials;
 use axum::Router;
 use axum::body::Body;
 use axum::extract::{Request, State};
-use axum::http::{StatusCode, header};
+use axum::http::{Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use subtle::ConstantTimeEq;
 use tower_http::limit::RequestBodyLimitLayer;
+use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
 
-use crate::error::{ApiError, from_status};
+use crate::error::{ApiError, ErrorBody, InternalDetail, from_status};
 use crate::server::AppState;
+
+/// The header that carries a request's id, in the request (set here) and in the response.
+pub const REQUEST_ID: &str = "x-request-id";
+
+/// A request's id, in its extensions.
+#[derive(Clone, Debug)]
+pub struct RequestId(pub String);
+
+/// The source of request ids: this process's start (so ids of different runs differ) and a
+/// count.
+#[derive(Debug)]
+pub struct RequestIds {
+    prefix: String,
+    next: std::sync::atomic::AtomicU64,
+}
+
+impl RequestIds {
+    pub fn new() -> Self {
+        Self { prefix: format!("{:x}", crate::now_ms()), next: std::sync::atomic::AtomicU64::new(1) }
+    }
+
+    fn next(&self) -> String {
+        format!("{}-{}", self.prefix, self.next.fetch_add(1, std::sync::atomic::Ordering::Relaxed))
+    }
+}
+
+impl Default for RequestIds {
+    fn default() -> Self {
+        Self::new()
+    }
+}
 
 /// The whole application.
 pub fn router(state: AppState) -> Router {
@@ -36,7 +72,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/trials", get(trials::list).post(trials::create))
         .route("/api/trials/{id}", get(trials::get_one).delete(trials::delete))
         .route("/api/studies", get(studies::list).post(studies::create))
-        .route("/api/studies/{id}", get(studies::get_one))
+        .route("/api/studies/{id}", get(studies::get_one).delete(studies::delete))
         .route("/api/studies/{id}/events", get(studies::events))
         .route("/api/studies/{id}/cancel", post(studies::cancel))
         .route("/api/studies/{id}/runs", get(studies::runs))
@@ -54,9 +90,15 @@ pub fn router(state: AppState) -> Router {
         // cannot disagree); extractors see a length-limited body and report 413.
         .layer(axum::extract::DefaultBodyLimit::disable())
         .layer(RequestBodyLimitLayer::new(max_body))
+        .layer(RequestBodyTimeoutLayer::new(state.config.body_idle_timeout))
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
-        .layer(TraceLayer::new_for_http())
+        .layer(middleware::from_fn_with_state(state.clone(), same_origin))
+        .layer(TraceLayer::new_for_http().make_span_with(|request: &Request| {
+            let id = request.extensions().get::<RequestId>().map(|r| r.0.as_str()).unwrap_or("");
+            tracing::info_span!("request", method = %request.method(), path = %request.uri().path(), request_id = %id)
+        }))
         .layer(middleware::from_fn_with_state(state.clone(), json_errors))
+        .layer(middleware::from_fn_with_state(state.clone(), request_id))
         .with_state(state)
 }
 
@@ -79,25 +121,102 @@ async fn require_token(State(state): State<AppState>, request: Request, next: Ne
     if request.uri().path() == "/healthz" || crate::dashboard::is_static_path(request.uri().path()) {
         return next.run(request).await;
     }
-    let presented = request
-        .headers()
-        .get(header::AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(str::trim);
+    let presented = request.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok()).and_then(bearer_token);
     match presented {
         Some(p) if bool::from(p.as_bytes().ct_eq(token.as_bytes())) => next.run(request).await,
         _ => ApiError::Unauthorized.into_response(),
     }
 }
 
+/// The token of an `Authorization` value: the scheme `Bearer` in any case (RFC 9110
+/// §11.1: auth schemes are case-insensitive), whitespace, the token.
+fn bearer_token(value: &str) -> Option<&str> {
+    let (scheme, token) = value.trim_start().split_once([' ', '\t'])?;
+    scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
+}
+
+/// Give every request an id (in its extensions and `x-request-id` header) and return it as
+/// the response's `x-request-id`. The id is the service's own, never the client's, so a log
+/// line's id is always one this process made.
+async fn request_id(State(state): State<AppState>, mut request: Request, next: Next) -> Response {
+    let id = state.request_ids.next();
+    let value = header::HeaderValue::from_str(&id).expect("a request id is ASCII");
+    request.headers_mut().insert(REQUEST_ID, value.clone());
+    request.extensions_mut().insert(RequestId(id));
+    let mut response = next.run(request).await;
+    response.headers_mut().insert(REQUEST_ID, value);
+    response
+}
+
+/// On a service without a token, answer only requests addressed to it by a name it knows
+/// (`Host`; against DNS rebinding, where a foreign name resolves to loopback and the page
+/// may read the answers) and refuse writes a page of another origin sent (CSRF: a browser
+/// sends such forms and `text/plain` posts without asking).
+async fn same_origin(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    if state.config.token.is_some() {
+        return next.run(request).await;
+    }
+    let headers = request.headers();
+    let host = headers.get(header::HOST).and_then(|v| v.to_str().ok());
+    if let Some(host) = host
+        && !state.config.allowed_hosts.iter().any(|h| *h == host_name(host))
+    {
+        return ApiError::Forbidden(format!(
+            "this service does not answer to the host name {:?}; start it with --allow-host {} to allow it",
+            host_name(host),
+            host_name(host)
+        ))
+        .into_response();
+    }
+    let safe = matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    if !safe {
+        let origin = headers.get(header::ORIGIN).map(|v| v.to_str().unwrap_or("null"));
+        let fetch_site = headers.get("sec-fetch-site").and_then(|v| v.to_str().ok());
+        let same = match origin {
+            // A browser names the page's origin; it must be this service's own.
+            Some(origin) => {
+                host.is_some_and(|host| origin.strip_prefix("http://").is_some_and(|o| o.eq_ignore_ascii_case(host)))
+            }
+            // No Origin: not a browser's cross-site request, unless Fetch Metadata says so.
+            None => !matches!(fetch_site, Some("cross-site" | "same-site")),
+        };
+        if !same {
+            return ApiError::Forbidden(format!(
+                "{} from the origin {} is refused: only this service's own pages may write",
+                request.method(),
+                origin.unwrap_or("(another site)")
+            ))
+            .into_response();
+        }
+    }
+    next.run(request).await
+}
+
+/// The host name of a `Host` value, lower case, without the port (and `[::1]` as `::1`).
+fn host_name(host: &str) -> String {
+    let host = host.trim();
+    let name = if let Some(rest) = host.strip_prefix('[') {
+        rest.split(']').next().unwrap_or("")
+    } else {
+        host.rsplit_once(':')
+            .map_or(host, |(name, port)| if port.bytes().all(|b| b.is_ascii_digit()) { name } else { host })
+    };
+    name.trim_end_matches('.').to_ascii_lowercase()
+}
+
 /// Rewrite error responses that are not already JSON (axum's rejections, the body-limit
-/// layer's 413, …) into the service's error shape, keeping the status.
+/// layer's 413, …) into the service's error shape, keeping the status; log the detail of an
+/// internal error under the request id and put the id, not the detail, in the body.
 async fn json_errors(State(state): State<AppState>, request: Request, next: Next) -> Response {
-    let response = next.run(request).await;
+    let id = request.extensions().get::<RequestId>().map(|r| r.0.clone()).unwrap_or_default();
+    let mut response = next.run(request).await;
     let status = response.status();
     if !(status.is_client_error() || status.is_server_error()) {
         return response;
+    }
+    if let Some(InternalDetail(detail)) = response.extensions_mut().remove::<InternalDetail>() {
+        tracing::error!(request_id = %id, %status, error = %detail, "internal error");
+        return internal_response(status, &id);
     }
     let is_json = response
         .headers()
@@ -113,12 +232,24 @@ async fn json_errors(State(state): State<AppState>, request: Request, next: Next
         Err(_) => String::new(),
     };
     let detail = if text.is_empty() { status.canonical_reason().unwrap_or("error").to_string() } else { text };
+    if status.is_server_error() {
+        tracing::error!(request_id = %id, %status, error = %detail, "internal error");
+        return internal_response(status, &id);
+    }
     let error = if status == StatusCode::PAYLOAD_TOO_LARGE {
         ApiError::PayloadTooLarge { limit_bytes: state.config.max_body_bytes }
     } else {
         from_status(status, &detail)
     };
     error.into_response()
+}
+
+/// The body of a 5xx whose detail stays in the log: the code, a message and the request id.
+fn internal_response(status: StatusCode, id: &str) -> Response {
+    let mut body: ErrorBody = ApiError::Internal(String::new()).body();
+    body.error.message = format!("internal error; the service log has the details under request id {id}");
+    body.error.request_id = Some(id.to_string());
+    (status, axum::Json(body)).into_response()
 }
 
 /// A resource id from the path; anything that is not one names no resource (404).

@@ -1,71 +1,32 @@
 //! `/api/trials`: submit (multipart manifest + files, or the JSON document form), list, get,
-//! delete.
-//!
-//! A submission is imported and validated completely before anything is stored, with the
-//! same import and options as `kftune validate`, so a rejected trial (422) lists the same
-//! problems and leaves nothing behind. Uploaded part names are only keys of an in-memory
-//! map the manifest's file names are looked up in; they never become paths on disk.
+//! delete. The handlers read the request and render the answer; what a submission does
+//! (import, validation, storage) is [`crate::service::trials`]. Uploaded part names are
+//! only keys of an in-memory map the manifest's file names are looked up in; they never
+//! become paths on disk.
 
 use std::collections::BTreeMap;
+use std::sync::Arc;
 
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Multipart, Path, Request, State};
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use optimizer::trial::Trial;
-use optimizer::trial::import::{ImportOptions, UploadedFiles, import_document, import_with, parse_manifest_text};
+use futures::StreamExt;
 use optimizer::trial::manifest::TrialDocument;
 use optimizer::trial::problems::{InvalidTrial, Problems};
-use serde_json::{Value, json};
 
 use super::{body_error, media_type, parse_id};
 use crate::error::{ApiError, ErrorBody};
 use crate::server::AppState;
-use crate::store::{DeleteTrialOutcome, NewTrial, TrialRecord};
+use crate::service::trials::{self, Submission};
+use crate::store::TrialRecord;
 
 /// The multipart part that holds the manifest.
 pub const MANIFEST_PART: &str = "manifest";
 
-/// Import a trial from uploaded files (the manifest's own file name tells TOML from JSON).
-pub fn import_uploaded(
-    manifest_name: &str,
-    manifest_text: &str,
-    files: &BTreeMap<String, Vec<u8>>,
-) -> Result<Trial, InvalidTrial> {
-    let manifest = parse_manifest_text(manifest_name, manifest_text)?;
-    import_with(manifest_name, manifest, &UploadedFiles { files }, &ImportOptions::default())
-}
-
-/// The listing summary of a trial.
-pub fn summary(trial: &Trial) -> Value {
-    json!({
-        "name": trial.name,
-        "samples": trial.len(),
-        "sample_rate_hz": trial.sample_rate_hz,
-        "duration_s": trial.duration_s(),
-        "imu_format": trial.imu_format,
-        "segments": trial.segments.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(),
-        "joints": trial.joints.iter().map(|j| j.name.as_str()).collect::<Vec<_>>(),
-        "calibrations": trial.calibration_names().iter().map(|c| {
-            let protocol = trial.calibration(c).map(|x| x.file.protocol.clone()).unwrap_or_else(|| "as-recorded".into());
-            json!({"name": c, "protocol": protocol})
-        }).collect::<Vec<_>>(),
-        "has_truth": trial.segments.iter().all(|s| s.truth_deg.is_some()),
-        "metadata": trial.metadata,
-    })
-}
-
-/// The row to store for a validated trial: the `Trial` itself, serialised (it reads back
-/// to the identical value), and its summary.
-pub fn new_trial(trial: &Trial, source: &str) -> Result<NewTrial, serde_json::Error> {
-    Ok(NewTrial {
-        name: trial.name.clone(),
-        source: source.into(),
-        summary: summary(trial),
-        trial_json: serde_json::to_string(trial)?,
-    })
-}
+/// The `Retry-After` of an upload refused because the upload slots are taken, seconds.
+const UPLOAD_RETRY_AFTER_S: u64 = 5;
 
 fn one_problem(file: &str, message: String) -> ApiError {
     let mut p = Problems::new();
@@ -115,11 +76,6 @@ fn percent_decode(s: &str) -> Option<String> {
     String::from_utf8(out).ok()
 }
 
-enum Submission {
-    Files { manifest_name: &'static str, manifest_text: String, files: BTreeMap<String, Vec<u8>> },
-    Document(Box<TrialDocument>),
-}
-
 async fn read_multipart(state: &AppState, request: Request) -> Result<Submission, ApiError> {
     let limit = state.config.max_body_bytes;
     let mut multipart =
@@ -145,8 +101,8 @@ async fn read_multipart(state: &AppState, request: Request) -> Result<Submission
             if manifest.is_some() {
                 return Err(ApiError::BadRequest("the manifest part appears twice".into()));
             }
-            manifest = Some((file_name, bytes.to_vec()));
-        } else if files.insert(name.clone(), bytes.to_vec()).is_some() {
+            manifest = Some((file_name, Vec::from(bytes)));
+        } else if files.insert(name.clone(), Vec::from(bytes)).is_some() {
             return Err(ApiError::BadRequest(format!("the part {name:?} appears twice")));
         }
     }
@@ -194,10 +150,26 @@ async fn read_document(state: &AppState, request: Request) -> Result<Submission,
         (status = 400, description = "Malformed body", body = ErrorBody),
         (status = 413, description = "Body over the limit", body = ErrorBody),
         (status = 415, description = "Neither multipart/form-data nor application/json", body = ErrorBody),
+        (status = 503, description = "The upload slots are taken; retry after `Retry-After` seconds", body = ErrorBody),
         (status = 422, description = "Invalid trial: every problem, as `kftune validate --json` lists them", body = ErrorBody),
     )
 )]
 pub async fn create(State(state): State<AppState>, request: Request) -> Result<Response, ApiError> {
+    // Held until the trial is stored: an upload's body, its parsed files and the import's
+    // arrays together take several times the body's size, so uploads in flight are bounded.
+    let Ok(_slot) = Arc::clone(&state.uploads).try_acquire_owned() else {
+        // Read the body to its end (discarding it, at most the body limit) before answering:
+        // a client still sending would otherwise see the connection reset, not the 503.
+        let mut body = request.into_body().into_data_stream();
+        while let Some(Ok(_)) = body.next().await {}
+        return Err(ApiError::Busy {
+            message: format!(
+                "{} trial uploads are being processed; retry in {UPLOAD_RETRY_AFTER_S} s",
+                state.config.max_uploads
+            ),
+            retry_after_s: UPLOAD_RETRY_AFTER_S,
+        });
+    };
     let submission = match media_type(&request).as_deref() {
         Some("multipart/form-data") => read_multipart(&state, request).await?,
         Some("application/json") => read_document(&state, request).await?,
@@ -208,22 +180,7 @@ pub async fn create(State(state): State<AppState>, request: Request) -> Result<R
             )));
         }
     };
-    // Import parses and resamples whole recordings: CPU work, off the async runtime.
-    let imported = tokio::task::spawn_blocking(move || match submission {
-        Submission::Files { manifest_name, manifest_text, files } => {
-            import_uploaded(manifest_name, &manifest_text, &files)
-        }
-        Submission::Document(doc) => import_document(&doc, &ImportOptions::default()),
-    })
-    .await
-    .map_err(|e| ApiError::Internal(format!("import panicked: {e}")))?;
-    let trial = imported.map_err(|invalid| ApiError::invalid_trial(&invalid))?;
-    let new = tokio::task::spawn_blocking(move || new_trial(&trial, "upload"))
-        .await
-        .map_err(|e| ApiError::Internal(format!("serialising the trial panicked: {e}")))?
-        .map_err(|e| ApiError::Internal(format!("serialising the trial: {e}")))?;
-    let record = state.store.insert_trial(new).await?;
-    tracing::info!(trial_id = record.id, name = %record.name, "trial stored");
+    let record = trials::create(&state, submission).await?;
     let location = format!("/api/trials/{}", record.id);
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(record)).into_response())
 }
@@ -232,7 +189,7 @@ pub async fn create(State(state): State<AppState>, request: Request) -> Result<R
 #[utoipa::path(get, path = "/api/trials", tag = "trials",
     responses((status = 200, description = "Every stored trial, oldest first", body = Vec<TrialRecord>)))]
 pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<TrialRecord>>, ApiError> {
-    Ok(Json(state.store.list_trials().await?))
+    Ok(Json(trials::list(&state).await?))
 }
 
 /// One trial's summary.
@@ -240,8 +197,7 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<TrialRecord>
     params(("id" = i64, Path, description = "Trial id")),
     responses((status = 200, body = TrialRecord), (status = 404, body = ErrorBody)))]
 pub async fn get_one(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<TrialRecord>, ApiError> {
-    let id = parse_id(&id, "trial")?;
-    state.store.get_trial(id).await?.map(Json).ok_or_else(|| ApiError::NotFound(format!("no trial {id}")))
+    Ok(Json(trials::get(&state, parse_id(&id, "trial")?).await?))
 }
 
 /// Delete a trial. A trial that a study uses is kept (409): the study's results refer to it.
@@ -250,13 +206,6 @@ pub async fn get_one(State(state): State<AppState>, Path(id): Path<String>) -> R
     responses((status = 204, description = "Deleted"), (status = 404, body = ErrorBody),
         (status = 409, description = "Used by a study", body = ErrorBody)))]
 pub async fn delete(State(state): State<AppState>, Path(id): Path<String>) -> Result<StatusCode, ApiError> {
-    let id = parse_id(&id, "trial")?;
-    match state.store.delete_trial(id).await? {
-        DeleteTrialOutcome::Deleted => Ok(StatusCode::NO_CONTENT),
-        DeleteTrialOutcome::NotFound => Err(ApiError::NotFound(format!("no trial {id}"))),
-        DeleteTrialOutcome::InUse(studies) => Err(ApiError::Conflict(format!(
-            "trial {id} is used by study {}; studies keep their trials",
-            studies.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
-        ))),
-    }
+    trials::delete(&state, parse_id(&id, "trial")?).await?;
+    Ok(StatusCode::NO_CONTENT)
 }

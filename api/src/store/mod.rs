@@ -17,15 +17,29 @@ use serde_json::Value;
 
 pub use sqlite::{SqliteStore, SyncMode};
 
-/// A storage failure (the database, or a stored document that no longer parses).
+/// A storage failure (the database, or a stored document that no longer parses). The
+/// message includes the driver's text, so the driver's error is not also its `source`
+/// (a report printing the chain would repeat it).
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("database: {0}")]
-    Database(#[from] sqlx::Error),
+    Database(sqlx::Error),
     #[error("migrations: {0}")]
-    Migrate(#[from] sqlx::migrate::MigrateError),
+    Migrate(sqlx::migrate::MigrateError),
     #[error("stored document does not parse: {0}")]
     Corrupt(String),
+}
+
+impl From<sqlx::Error> for StoreError {
+    fn from(e: sqlx::Error) -> Self {
+        StoreError::Database(e)
+    }
+}
+
+impl From<sqlx::migrate::MigrateError> for StoreError {
+    fn from(e: sqlx::migrate::MigrateError) -> Self {
+        StoreError::Migrate(e)
+    }
 }
 
 pub type StoreResult<T> = Result<T, StoreError>;
@@ -231,6 +245,8 @@ pub struct ClaimedJob {
     pub trial_ids: Vec<i64>,
     /// How many times the job has been claimed, this claim included (> 1 after a restart).
     pub claims: i64,
+    /// How many times the job was given back after a storage failure.
+    pub retries: i64,
 }
 
 /// The result of a fenced write.
@@ -306,6 +322,8 @@ pub trait Store: Send + Sync + 'static {
     async fn migrate(&self) -> StoreResult<()>;
     /// Whether the database answers (for `/healthz`).
     async fn ping(&self) -> StoreResult<()>;
+    /// Whether the database can be written: one small committed write (for `/healthz`).
+    async fn probe_write(&self) -> StoreResult<()>;
 
     async fn insert_trial(&self, trial: NewTrial) -> StoreResult<TrialRecord>;
     /// Insert `trial` unless the marker `once_key` is already set, and set it, in one
@@ -328,6 +346,10 @@ pub trait Store: Send + Sync + 'static {
     /// GA runs of a study; `with_documents` also loads the saved state and result.
     async fn ga_runs(&self, study_id: i64, with_documents: bool) -> StoreResult<Vec<GaRunRecord>>;
     async fn request_cancel(&self, id: i64, now_ms: i64) -> StoreResult<CancelOutcome>;
+    /// Delete a study with its GA runs, job, parameter rows and result, in one transaction;
+    /// whether it existed. A worker still running it loses its lease with the job row, so
+    /// its fenced writes change nothing after this.
+    async fn delete_study(&self, id: i64) -> StoreResult<bool>;
 
     /// Claim the oldest queued job, or one whose lease expired, for `lease_ms`.
     async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>>;
@@ -377,6 +399,9 @@ pub trait Store: Send + Sync + 'static {
     async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced>;
     /// Give a job back (graceful shutdown): it becomes claimable at once, state `queued`.
     async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()>;
+    /// Give a job back after a storage failure: state `queued`, claimable after `delay_ms`,
+    /// its retry count one higher.
+    async fn retry_job(&self, worker: &str, study_id: i64, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced>;
 
     async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>>;
 }

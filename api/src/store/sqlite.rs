@@ -26,6 +26,9 @@ pub struct SqliteStore {
 
 const BEGIN_WRITE: &str = "BEGIN IMMEDIATE";
 
+/// The `meta` row `/healthz` rewrites to learn whether the database can be written.
+const WRITE_PROBE_KEY: &str = "health_write_probe";
+
 /// How hard a commit waits for the disk (SQLite's `synchronous` in WAL mode).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum SyncMode {
@@ -67,7 +70,23 @@ impl SqliteStore {
                 .connect_with(options)
                 .await?
         } else {
-            SqlitePoolOptions::new().max_connections(8).connect_with(options).await?
+            SqlitePoolOptions::new()
+                .max_connections(8)
+                // A failed write (a full disk, an I/O error) can make SQLite roll the
+                // transaction back by itself; sqlx's own ROLLBACK then fails and leaves the
+                // connection counting an open transaction, so every later `begin` on it
+                // would fail ("begin_with at non-zero transaction depth"). Such a
+                // connection is closed instead of going back to the pool. The ping first
+                // waits for the rollback sqlx queued when the transaction was dropped.
+                .after_release(|conn, _| {
+                    Box::pin(async move {
+                        use sqlx::Connection;
+                        conn.ping().await?;
+                        Ok(!conn.is_in_transaction())
+                    })
+                })
+                .connect_with(options)
+                .await?
         };
         Ok(Self { pool })
     }
@@ -177,6 +196,34 @@ async fn holds_lease(
     Ok(held.is_some())
 }
 
+/// Give the job of `study_id` back to the queue (state `queued`, no owner) if `worker` holds
+/// it: claimable at once (`retry_delay_ms` None), or after a delay and counted as a retry.
+async fn give_back(
+    pool: &SqlitePool,
+    worker: &str,
+    study_id: i64,
+    now_ms: i64,
+    retry_delay_ms: Option<i64>,
+) -> StoreResult<Fenced> {
+    let mut tx = pool.begin_with(BEGIN_WRITE).await?;
+    if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+        return Ok(Fenced::LeaseLost);
+    }
+    sqlx::query("UPDATE jobs SET lease_owner = NULL, lease_expires_at = ?, retries = retries + ? WHERE study_id = ?")
+        .bind(retry_delay_ms.map_or(0, |d| now_ms + d))
+        .bind(i64::from(retry_delay_ms.is_some()))
+        .bind(study_id)
+        .execute(&mut *tx)
+        .await?;
+    sqlx::query("UPDATE studies SET state = 'queued', updated_at = ? WHERE id = ? AND state = 'running'")
+        .bind(now_ms)
+        .bind(study_id)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(Fenced::Written)
+}
+
 #[async_trait::async_trait]
 impl Store for SqliteStore {
     async fn migrate(&self) -> StoreResult<()> {
@@ -186,6 +233,19 @@ impl Store for SqliteStore {
 
     async fn ping(&self) -> StoreResult<()> {
         sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn probe_write(&self) -> StoreResult<()> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        sqlx::query(
+            "INSERT INTO meta (key, value) VALUES (?, ?) ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+        )
+        .bind(WRITE_PROBE_KEY)
+        .bind(crate::now_ms().to_string())
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
         Ok(())
     }
 
@@ -396,11 +456,19 @@ impl Store for SqliteStore {
         Ok(if outcome_is_immediate { CancelOutcome::Cancelled(study) } else { CancelOutcome::Requested(study) })
     }
 
+    async fn delete_study(&self, id: i64) -> StoreResult<bool> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        // ga_runs, jobs, study_trials and parameter_sets go with it (ON DELETE CASCADE).
+        let deleted = sqlx::query("DELETE FROM studies WHERE id = ?").bind(id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(deleted.rows_affected() == 1)
+    }
+
     async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>> {
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
         let row = sqlx::query(
             "SELECT j.study_id, s.config FROM jobs j JOIN studies s ON s.id = j.study_id \
-             WHERE j.lease_owner IS NULL OR j.lease_expires_at <= ? ORDER BY j.enqueued_at, j.study_id LIMIT 1",
+             WHERE j.lease_expires_at <= ? ORDER BY j.enqueued_at, j.study_id LIMIT 1",
         )
         .bind(now_ms)
         .fetch_optional(&mut *tx)
@@ -410,9 +478,9 @@ impl Store for SqliteStore {
         };
         let study_id: i64 = row.try_get("study_id")?;
         let config_json: String = row.try_get("config")?;
-        let claims: i64 = sqlx::query_scalar(
+        let (claims, retries): (i64, i64) = sqlx::query_as(
             "UPDATE jobs SET lease_owner = ?, lease_expires_at = ?, heartbeat_at = ?, claims = claims + 1 \
-             WHERE study_id = ? RETURNING claims",
+             WHERE study_id = ? RETURNING claims, retries",
         )
         .bind(worker)
         .bind(now_ms + lease_ms)
@@ -434,7 +502,7 @@ impl Store for SqliteStore {
                 .fetch_all(&mut *tx)
                 .await?;
         tx.commit().await?;
-        Ok(Some(ClaimedJob { study_id, config_json, trial_ids, claims }))
+        Ok(Some(ClaimedJob { study_id, config_json, trial_ids, claims, retries }))
     }
 
     async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
@@ -603,20 +671,11 @@ impl Store for SqliteStore {
     }
 
     async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()> {
-        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        if holds_lease(&mut tx, worker, study_id, now_ms).await? {
-            sqlx::query("UPDATE jobs SET lease_owner = NULL, lease_expires_at = 0 WHERE study_id = ?")
-                .bind(study_id)
-                .execute(&mut *tx)
-                .await?;
-            sqlx::query("UPDATE studies SET state = 'queued', updated_at = ? WHERE id = ? AND state = 'running'")
-                .bind(now_ms)
-                .bind(study_id)
-                .execute(&mut *tx)
-                .await?;
-        }
-        tx.commit().await?;
-        Ok(())
+        give_back(&self.pool, worker, study_id, now_ms, None).await.map(|_| ())
+    }
+
+    async fn retry_job(&self, worker: &str, study_id: i64, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
+        give_back(&self.pool, worker, study_id, now_ms, Some(delay_ms)).await
     }
 
     async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>> {

@@ -114,15 +114,19 @@ impl TestApp {
         (status, r.json().await.unwrap())
     }
 
-    /// Submit the bundled trial by multipart; returns its id.
-    pub async fn submit_bundled(&self) -> i64 {
-        let r = self
-            .client
+    /// Post the bundled trial by multipart; the response.
+    pub async fn post_bundled(&self) -> reqwest::Response {
+        self.client
             .post(self.url("/api/trials"))
             .multipart(trial_form(&trial_files(&bundled_dir())))
             .send()
             .await
-            .unwrap();
+            .unwrap()
+    }
+
+    /// Submit the bundled trial by multipart; returns its id.
+    pub async fn submit_bundled(&self) -> i64 {
+        let r = self.post_bundled().await;
         let status = r.status().as_u16();
         let body: Value = r.json().await.unwrap();
         assert_eq!(status, 201, "{body}");
@@ -232,4 +236,21 @@ pub fn small_study(trial: i64, seed: u64) -> (Value, StudyConfig) {
     });
     let config = config_for(&[FilterKind::Local, FilterKind::Markovian], &["cal1", "cal3"], 12, 4, seed);
     (body, config)
+}
+
+/// Make writes to `tables` fail the way a full disk does: SQLite rolls the whole transaction
+/// back by itself (`RAISE(ROLLBACK)`), so the driver's own ROLLBACK then finds none. The
+/// fault is on while the table `fault` has a row naming the table.
+pub async fn install_write_faults(pool: &sqlx::SqlitePool, tables: &[&str]) {
+    sqlx::query("CREATE TABLE IF NOT EXISTS fault (tbl TEXT NOT NULL)").execute(pool).await.unwrap();
+    for table in tables {
+        for event in ["INSERT", "UPDATE"] {
+            let sql = format!(
+                "CREATE TRIGGER fault_{table}_{event} BEFORE {event} ON {table} \
+                 WHEN EXISTS (SELECT 1 FROM fault WHERE tbl = '{table}') \
+                 BEGIN SELECT RAISE(ROLLBACK, 'database or disk is full (simulated)'); END"
+            );
+            sqlx::query(&sql).execute(pool).await.unwrap();
+        }
+    }
 }

@@ -134,27 +134,37 @@ pub fn mean_sd(x: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
+/// The validation evaluations of one method (a filter or a baseline) under one calibration,
+/// keyed by (method name, calibration), in the order the methods first appear.
+type PerMethod = Vec<((String, String), Vec<Evaluation>)>;
+
+fn push_evaluation(per_method: &mut PerMethod, key: (String, String), e: Evaluation) {
+    if let Some((_, v)) = per_method.iter_mut().find(|(k, _)| *k == key) {
+        v.push(e);
+    } else {
+        per_method.push((key, vec![e]));
+    }
+}
+
+/// What the GA runs contribute: their tuned parameters, convergence histories and
+/// per-segment validation evaluations.
+struct RunRecords {
+    parameters: Vec<ParameterSet>,
+    convergence: Vec<ConvergenceRecord>,
+    evaluations: Vec<EvaluationRecord>,
+}
+
+/// Validate every run's tuned parameters on the windows of the other half.
+fn run_records(study: &Study, runs: &[GaRunResult], per_method: &mut PerMethod) -> RunRecords {
     let trial_names: Vec<String> = study.trials.iter().map(|t| t.name.clone()).collect();
     let segments: Vec<String> = study.trials[0].segments.iter().map(|s| s.name.clone()).collect();
-    let mut parameters = Vec::new();
-    let mut evaluations = Vec::new();
-    let mut convergence = Vec::new();
-    // (filter, calibration) → validation evaluations of all its parameter sets.
-    let mut per_method: Vec<((String, String), Vec<Evaluation>)> = Vec::new();
-    let mut push_eval = |key: (String, String), e: Evaluation| {
-        if let Some((_, v)) = per_method.iter_mut().find(|(k, _)| *k == key) {
-            v.push(e);
-        } else {
-            per_method.push((key, vec![e]));
-        }
-    };
+    let mut records = RunRecords { parameters: Vec::new(), convergence: Vec::new(), evaluations: Vec::new() };
     for run in runs {
         let spec = &run.spec;
         let space = study.space(spec.filter);
         let state = &run.outcome_state;
         let (at_bounds, insensitive_at_bounds) = study.bound_flags(run);
-        parameters.push(ParameterSet {
+        records.parameters.push(ParameterSet {
             trial: trial_names[spec.trial].clone(),
             filter: spec.filter,
             calibration: spec.calibration.clone(),
@@ -167,7 +177,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
             generations: state.generation,
             evaluations: state.evaluations,
         });
-        convergence.push(ConvergenceRecord {
+        records.convergence.push(ConvergenceRecord {
             trial: trial_names[spec.trial].clone(),
             filter: spec.filter,
             calibration: spec.calibration.clone(),
@@ -176,7 +186,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         });
         for (v, e) in study.validate(run).into_iter().enumerate() {
             for (i, s) in e.segments.iter().enumerate() {
-                evaluations.push(EvaluationRecord {
+                records.evaluations.push(EvaluationRecord {
                     trial: trial_names[spec.trial].clone(),
                     filter: spec.filter,
                     calibration: spec.calibration.clone(),
@@ -188,16 +198,23 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
                     accel_fraction: s.accel_fraction,
                 });
             }
-            push_eval((spec.filter.name().to_string(), spec.calibration.clone()), e);
+            push_evaluation(per_method, (spec.filter.name().to_string(), spec.calibration.clone()), e);
         }
     }
+    records
+}
+
+/// Evaluate the baselines (gyro only, accelerometer only) of every trial and calibration on
+/// the validation windows.
+fn baseline_records(study: &Study, per_method: &mut PerMethod) -> Vec<BaselineRecord> {
+    let segments: Vec<String> = study.trials[0].segments.iter().map(|s| s.name.clone()).collect();
     let mut baselines = Vec::new();
-    for (t, name) in trial_names.iter().enumerate() {
+    for (t, trial) in study.trials.iter().enumerate() {
         for c in study.calibrations() {
             for (b, v, e) in study.baselines(t, c) {
                 for (i, s) in e.segments.iter().enumerate() {
                     baselines.push(BaselineRecord {
-                        trial: name.clone(),
+                        trial: trial.name.clone(),
                         baseline: b,
                         calibration: c.clone(),
                         val_start: v,
@@ -206,12 +223,17 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
                         me_deg: s.me_deg,
                     });
                 }
-                push_eval((b.name().to_string(), c.clone()), e);
+                push_evaluation(per_method, (b.name().to_string(), c.clone()), e);
             }
         }
     }
+    baselines
+}
+
+/// Mean and SD over each method's evaluations: one row per segment and one `mean` row.
+fn aggregate(per_method: &PerMethod, segments: &[String]) -> Vec<ResultRow> {
     let mut results = Vec::new();
-    for ((method, calibration), evals) in &per_method {
+    for ((method, calibration), evals) in per_method {
         for (i, seg) in segments.iter().enumerate() {
             let rmse: Vec<f64> = evals.iter().map(|e| e.segments[i].rmse_deg).collect();
             let me: Vec<f64> = evals.iter().map(|e| e.segments[i].me_deg).collect();
@@ -244,20 +266,11 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
             n: evals.len(),
         });
     }
-    let trials: Vec<_> = (0..study.trials.len()).map(|t| study.trial_summary(t)).collect();
-    let table1 =
-        Table1::from_results(&results, &segments, study.calibrations(), &study.config.filters, &trials[0].calibrations);
-    let stats_filters: Vec<FilterKind> = if study.config.statistics.filters.is_empty() {
-        study.config.filters.iter().copied().filter(|f| f.is_kalman()).collect()
-    } else {
-        study.config.statistics.filters.clone()
-    };
-    let statistics = super::statistics::study_statistics(
-        &evaluations,
-        &trials,
-        &stats_filters,
-        study.config.statistics.calibration_factor,
-    );
+    results
+}
+
+/// The notes of the result: the conventions used, and the parameters tuned onto a bound.
+fn notes(study: &Study, parameters: &[ParameterSet]) -> Vec<String> {
     let mut notes = vec![format!(
         "Initialisation: {}. Conventions: gating {}, gyro integration trapezoidal, initial gyro angle {:?}, P0 = diag({}, {}), unreliable accelerometers: {:?}.",
         match study.config.initialisation {
@@ -282,6 +295,30 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
             flagged.join("; ")
         ));
     }
+    notes
+}
+
+pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
+    let segments: Vec<String> = study.trials[0].segments.iter().map(|s| s.name.clone()).collect();
+    let mut per_method = PerMethod::new();
+    let RunRecords { parameters, convergence, evaluations } = run_records(study, runs, &mut per_method);
+    let baselines = baseline_records(study, &mut per_method);
+    let results = aggregate(&per_method, &segments);
+    let trials: Vec<_> = (0..study.trials.len()).map(|t| study.trial_summary(t)).collect();
+    let table1 =
+        Table1::from_results(&results, &segments, study.calibrations(), &study.config.filters, &trials[0].calibrations);
+    let stats_filters: Vec<FilterKind> = if study.config.statistics.filters.is_empty() {
+        study.config.filters.iter().copied().filter(|f| f.is_kalman()).collect()
+    } else {
+        study.config.statistics.filters.clone()
+    };
+    let statistics = super::statistics::study_statistics(
+        &evaluations,
+        &trials,
+        &stats_filters,
+        study.config.statistics.calibration_factor,
+    );
+    let notes = notes(study, &parameters);
     StudyResult {
         format_version: STUDY_FORMAT_VERSION,
         config: study.config.clone(),

@@ -308,6 +308,22 @@ fn valid_name(s: &str) -> bool {
         && s.bytes().all(|b| b.is_ascii_lowercase() || b.is_ascii_digit() || b == b'_' || b == b'-')
 }
 
+/// The longest trial name, in characters.
+pub const MAX_NAME_CHARS: usize = 200;
+
+/// What is wrong with a trial name, if anything: names are shown in listings, tables and
+/// logs, so they are bounded and free of control characters (NUL, newlines, escapes).
+pub fn name_problem(name: &str) -> Option<String> {
+    let chars = name.chars().count();
+    if chars > MAX_NAME_CHARS {
+        return Some(format!("expected a name of at most {MAX_NAME_CHARS} characters, found {chars}"));
+    }
+    name.chars().position(char::is_control).map(|at| {
+        let c = name.chars().nth(at).unwrap_or_default();
+        format!("expected a name without control characters, found {c:?} at character {}", at + 1)
+    })
+}
+
 fn file_stem(path: &str) -> String {
     Path::new(path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| path.to_string())
 }
@@ -318,6 +334,8 @@ impl Importer<'_> {
         let mf = self.mf;
         if m.name.trim().is_empty() {
             self.problems.field(mf, "name", "expected a non-empty name");
+        } else if let Some(problem) = name_problem(&m.name) {
+            self.problems.field(mf, "name", problem);
         }
         if !(m.imu.sample_rate_hz.is_finite() && m.imu.sample_rate_hz > 0.0) {
             self.problems.field(

@@ -1,0 +1,13 @@
+//! The service layer: what each request does, behind the HTTP handlers. A handler in
+//! [`crate::routes`] parses its request, calls one function here and renders the answer;
+//! the functions here speak in the service's records and [`crate::error::ApiError`], and
+//! know nothing of HTTP bodies, headers or status codes beyond the error they return.
+//!
+//! One module per resource: [`trials`], [`studies`], [`health`], [`results`] (the parts of
+//! a stored result) and [`traces`] (per-sample filter runs recomputed for plots).
+
+pub(crate) mod health;
+pub(crate) mod results;
+pub(crate) mod studies;
+pub(crate) mod traces;
+pub(crate) mod trials;
