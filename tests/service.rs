@@ -113,3 +113,33 @@ fn serve_refuses_a_public_address_without_a_token() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("without an API token"), "{stderr}");
 }
+
+#[test]
+fn serve_refuses_a_zero_body_limit_and_names_a_database_it_cannot_open_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let memory = ["--database", "sqlite::memory:", "--bind", "127.0.0.1:0", "--no-bundled"];
+    let stderr = refused(kftune().args(["serve", "--max-body-mb", "0"]).args(memory));
+    assert!(stderr.contains("--max-body-mb"), "{stderr}");
+
+    let url = format!("sqlite://{}/missing/kftune.sqlite", dir.path().display());
+    let stderr = refused(kftune().args(["serve", "--no-bundled", "--bind", "127.0.0.1:0", "--database", &url]));
+    assert_eq!(stderr.matches(&*url).count(), 1, "{stderr}");
+    assert_eq!(stderr.matches("unable to open database file").count(), 1, "{stderr}");
+}
+
+/// Run `command`, which must exit unsuccessfully (a server that started is killed after
+/// 60 s and fails the test); its stderr.
+fn refused(command: &mut Command) -> String {
+    let mut child = command.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    for _ in 0..600 {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(!status.success());
+            let mut stderr = String::new();
+            std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut stderr).unwrap();
+            return stderr;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    child.kill().unwrap();
+    panic!("the server started instead of refusing");
+}

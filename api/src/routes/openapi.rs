@@ -24,7 +24,9 @@ use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, Tr
         description = "Tune and benchmark Kalman filters for sagittal-plane segment angles from IMUs: trials in, \
             studies run as durable jobs, results and statistics out. Errors: one JSON shape, \
             {\"error\": {\"code\", \"message\", \"problems\"}}. Access: loopback needs no credentials; \
-            otherwise every request but /healthz needs `Authorization: Bearer <token>`.",
+            otherwise every request but /healthz needs `Authorization: Bearer <token>`. Without a token, requests \
+            naming a foreign `Host` and writes from another `Origin` are refused (403). Every response has \
+            an `x-request-id` header; a 500 body carries that id instead of the error's details.",
     ),
     paths(
         health::healthz,
