@@ -359,6 +359,10 @@ async function trialsView() {
     const table = window.__kf.one('table[data-testid="trials"]');
     return table ? [...table.querySelectorAll('tr[data-trial-id]')].map((tr) => tr.dataset.trialId) : null;
   });
+  const deletable = await page.evaluate(() =>
+    [...document.querySelectorAll('tr[data-trial-id]')].every((tr) => tr.querySelector('button[data-testid="delete-trial"]')),
+  );
+  check(deletable, 'every trial row has a button[data-testid="delete-trial"]');
   if (check(ids !== null, 'table[data-testid="trials"]')) {
     const expected = trials.map((t) => String(t.id));
     check(ids.includes(TRIAL), `a row tr[data-trial-id="${TRIAL}"]`, `rows: ${show(ids)}`);

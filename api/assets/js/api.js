@@ -48,6 +48,10 @@ export async function post(path, json, { signal } = {}) {
   return parse(await fetch(path, init));
 }
 
+export async function del(path, { signal } = {}) {
+  return parse(await fetch(path, { method: "DELETE", headers: headers(), signal }));
+}
+
 export async function postForm(path, form, { signal } = {}) {
   return parse(await fetch(path, { method: "POST", headers: headers(), body: form, signal }));
 }

@@ -1,7 +1,7 @@
 // Studies: every study with its state and progress, kept live by each running study's event
 // stream, and the form that starts a new one.
 
-import { followEvents, get, post } from "../api.js";
+import { del, followEvents, get, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge } from "../dom.js";
 
 const FILTERS = ["local", "matricial", "markovian", "complementary"];
@@ -84,11 +84,24 @@ function studyRow(record, trialNames, ctx) {
           : TERMINAL.has(state)
             ? ""
             : h("button", { class: "secondary", type: "button", onclick: () => post(`/api/studies/${record.id}/cancel`).catch(() => {}) }, "Cancel"),
+        " ",
+        h("button", { class: "secondary", type: "button", dataset: { testid: "delete-study" }, onclick: () => deleteStudy(record.id, tr, errorCell) }, "Delete"),
       );
     },
   };
   row.update(record);
   return row;
+}
+
+/** Delete a study (a running one is stopped first) and drop its row. */
+async function deleteStudy(id, tr, errorCell) {
+  if (!window.confirm(`Delete study ${id} with its results? A running study is stopped first.`)) return;
+  try {
+    await del(`/api/studies/${id}`);
+    tr.remove();
+  } catch (error) {
+    errorCell.textContent = error.message;
+  }
 }
 
 /** Keep a row current from the study's event stream; on the end event, fetch the final record. */

@@ -2,7 +2,7 @@
 // their protocol group), and a form to submit a trial directory; the service validates it
 // exactly as `kftune validate` does and lists every problem when it refuses it.
 
-import { get, postForm } from "../api.js";
+import { del, get, postForm } from "../api.js";
 import { errorBox, fmt, fmtTime, h } from "../dom.js";
 
 export async function render(root, _match, ctx) {
@@ -11,12 +11,12 @@ export async function render(root, _match, ctx) {
     h("h1", {}, "Trials"),
     h("p", { class: "lead" }, "Every stored trial passed all of the import's checks (those kftune validate runs) when it was submitted; a refused trial leaves nothing stored."),
   );
-  root.append(h("div", { class: "table-wrap" }, trialTable(list)));
+  root.append(h("div", { class: "table-wrap" }, trialTable(list, ctx)));
   root.append(uploadForm(ctx));
 }
 
-function trialTable(list) {
-  const head = ["Id", "Name", "Source", "Samples", "Rate (Hz)", "Duration (s)", "Segments", "Joints", "Calibrations", "Reference", "Validation", "Added"];
+function trialTable(list, ctx) {
+  const head = ["Id", "Name", "Source", "Samples", "Rate (Hz)", "Duration (s)", "Segments", "Joints", "Calibrations", "Reference", "Validation", "Added", ""];
   return h(
     "table",
     { class: "data", dataset: { testid: "trials" } },
@@ -42,10 +42,31 @@ function trialTable(list) {
           h("td", {}, s.has_truth ? "optical + true angles" : "optical"),
           h("td", { class: "small" }, `valid: ${s.samples} samples × ${(s.segments || []).length} IMUs, ${s.imu_format || "physical"} IMU data`),
           h("td", { class: "small" }, fmtTime(t.created_at)),
+          h("td", {}, deleteButton(t, ctx)),
         );
       }),
     ),
   );
+}
+
+/** Delete a trial; the service refuses (and says which studies) while a study uses it. */
+function deleteButton(trial, ctx) {
+  const status = h("div", { class: "small bad" });
+  const button = h("button", {
+    class: "secondary",
+    type: "button",
+    dataset: { testid: "delete-trial" },
+    onclick: async () => {
+      if (!window.confirm(`Delete trial ${trial.id} (${trial.name})?`)) return;
+      try {
+        await del(`/api/trials/${trial.id}`);
+        ctx.rerender();
+      } catch (error) {
+        status.textContent = error.message;
+      }
+    },
+  }, "Delete");
+  return h("div", {}, button, status);
 }
 
 function metadataText(metadata) {
