@@ -24,20 +24,22 @@ use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, Tr
         description = "Tune and benchmark Kalman filters for sagittal-plane segment angles from IMUs: trials in, \
             studies run as durable jobs, results and statistics out. Errors: one JSON shape, \
             {\"error\": {\"code\", \"message\", \"problems\"}}. Access: loopback needs no credentials; \
-            otherwise every request but /healthz needs `Authorization: Bearer <token>`.",
+            otherwise every request but /healthz needs `Authorization: Bearer <token>`. Without a token, requests \
+            naming a foreign `Host` and writes from another `Origin` are refused (403). Every response has \
+            an `x-request-id` header; a 500 body carries that id instead of the error's details.",
     ),
     paths(
         health::healthz,
         document,
         trials::create, trials::list, trials::get_one, trials::delete,
-        studies::create, studies::list, studies::get_one, studies::events, studies::cancel, studies::runs,
+        studies::create, studies::list, studies::get_one, studies::delete, studies::events, studies::cancel, studies::runs,
         studies::result, studies::parameters, studies::results, studies::evaluations, studies::statistics,
         studies::convergence, studies::traces,
         parameters::list,
     ),
     components(schemas(
         ErrorBody, ErrorDetail, TrialRecord, StudyRecord, StudyState, Progress, GaRunRecord, RunStatus, StudyEvent,
-        studies::CreateStudyRequest, studies::StudyCreated, studies::TraceResponse, studies::SegmentTrace,
+        studies::CreateStudyRequest, studies::StudyCreated, crate::service::traces::TraceResponse, crate::service::traces::SegmentTrace,
         parameters::TunedParameters, health::Health,
     )),
     modifiers(&BearerToken),
