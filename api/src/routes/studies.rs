@@ -52,7 +52,8 @@ pub struct CreateStudyRequest {
     /// GA generations.
     pub generations: Option<usize>,
     pub seed: Option<u64>,
-    /// Protocol overrides (trim_s, start_count, start_spacing_s, window_s, min_window_s).
+    /// A whole protocol (trim_s, trim_percent, start_count, start_spacing_s, window_s,
+    /// min_window_s); `trim`, `starts`, `spacing` and `window` apply after it.
     #[schema(value_type = Option<Object>)]
     pub protocol: Option<Protocol>,
     /// `cold` (the paper's) or `warm`.
@@ -64,7 +65,7 @@ pub struct CreateStudyRequest {
     /// Let the GA tune p_θ too.
     pub tune_p_theta: Option<bool>,
     /// Discarded at each end: seconds (a number) or a percentage of the trial (`"10%"`), as `--trim`.
-    #[schema(value_type = Option<Object>)]
+    #[schema(value_type = Option<Value>)]
     pub trim: Option<Trim>,
     /// Start points per half, as `--starts`.
     pub starts: Option<usize>,
