@@ -88,6 +88,15 @@ pub struct Study {
 /// each is a stored GA state and a job step, so one request must not ask for millions.
 pub const MAX_GA_RUNS: usize = 10_000;
 
+/// The most individuals a study's GA states may hold together (runs × population): every
+/// finished run's population is kept (in memory by `run_all`, in the database by the
+/// service). The paper's study holds 72 × 60 = 4 320.
+pub const MAX_GA_INDIVIDUALS: usize = 2_000_000;
+
+/// The most generation records a study may write (runs × generations; one per generation
+/// of every run, in its history). The paper's study writes 72 × 60 = 4 320.
+pub const MAX_GA_GENERATIONS: usize = 10_000_000;
+
 /// Whether `config.filters` is the default set ([`StudyConfig::default`]'s), which adapts to
 /// what the trials support instead of being refused.
 fn is_default_filter_set(filters: &[FilterKind]) -> bool {
@@ -183,6 +192,26 @@ impl Study {
                 * config.filters.len()
                 * Self::chosen_calibrations(&trials[0], config).len()
                 * config.protocol.start_count;
+            let individuals = runs.saturating_mul(config.ga.population);
+            let generations = runs.saturating_mul(config.ga.generations);
+            if runs <= MAX_GA_RUNS && individuals > MAX_GA_INDIVIDUALS {
+                problems.push(ConfigProblem {
+                    field: "ga.population".into(),
+                    message: format!(
+                        "{runs} GA runs × population {} = {individuals} individuals; a study may hold at most {MAX_GA_INDIVIDUALS}",
+                        config.ga.population
+                    ),
+                });
+            }
+            if runs <= MAX_GA_RUNS && generations > MAX_GA_GENERATIONS {
+                problems.push(ConfigProblem {
+                    field: "ga.generations".into(),
+                    message: format!(
+                        "{runs} GA runs × {} generations = {generations}; a study may run at most {MAX_GA_GENERATIONS} generations in all",
+                        config.ga.generations
+                    ),
+                });
+            }
             if runs > MAX_GA_RUNS {
                 problems.push(ConfigProblem {
                     field: "protocol.start_count".into(),
@@ -600,8 +629,14 @@ mod tests {
         let problems = Study::check(&trials, &config);
         assert_eq!(problems.len(), 1, "{problems:?}");
         assert!(problems[0].message.contains("11200 GA runs"), "{problems:?}");
-        // Six trials (9 600 runs) are fine.
+        // Six trials (9 600 runs) are fine …
         assert!(Study::check(&trials[..6], &config).is_empty());
+        // … but not with 9 600 populations of 300, or 9 600 × 1 100 generations.
+        let mut big = config.clone();
+        big.ga.population = 300;
+        big.ga.generations = 1_100;
+        let fields: Vec<String> = Study::check(&trials[..6], &big).into_iter().map(|p| p.field).collect();
+        assert_eq!(fields, ["ga.population", "ga.generations"]);
     }
 
     #[test]
