@@ -49,6 +49,16 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
+/// Every file under `dir`.
+fn walk(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() { out.extend(walk(&path)) } else { out.push(path) }
+    }
+    out
+}
+
 /// What is missing for the browser test, if anything.
 fn missing_prerequisites() -> Vec<String> {
     let mut missing = Vec::new();
@@ -165,6 +175,26 @@ async fn the_dashboard_in_a_real_browser() {
     lines[5] = cells.join(",");
     std::fs::write(invalid.join("imu.csv"), lines.join("\n") + "\n").unwrap();
 
+    // A trial without joint sensors, for the form's greyed-out Markovian filter.
+    let no_joints = dir.path().join("no-joints");
+    let simulated = Command::new(env!("CARGO_BIN_EXE_kftune"))
+        .args(["simulate", "--seed", "12", "--duration", "20", "--no-joints", "--out"])
+        .arg(&no_joints)
+        .output()
+        .unwrap();
+    assert!(simulated.status.success(), "{}", String::from_utf8_lossy(&simulated.stderr));
+    let mut form = reqwest::multipart::Form::new();
+    for entry in walk(&no_joints) {
+        let name = entry.strip_prefix(&no_joints).unwrap().to_string_lossy().replace('\\', "/");
+        let part = reqwest::multipart::Part::bytes(std::fs::read(&entry).unwrap()).file_name(name.clone());
+        form = form.part(if name == "trial.toml" { "manifest".to_string() } else { name }, part);
+    }
+    let response = client.post(format!("{base}/api/trials")).multipart(form).send().await.unwrap();
+    let status = response.status().as_u16();
+    let uploaded: Value = response.json().await.unwrap();
+    assert_eq!(status, 201, "uploading a trial without joints: {uploaded}");
+    let no_joints_trial = uploaded["id"].as_i64().unwrap().to_string();
+
     let mut child = Command::new("node")
         .arg(root().join("tests/browser/dashboard.mjs"))
         .args(["--base", &base, "--study", &study.to_string(), "--trial", &trial.to_string(), "--screenshots"])
@@ -174,6 +204,7 @@ async fn the_dashboard_in_a_real_browser() {
         .arg("--upload-invalid")
         .arg(&invalid)
         .args(["--token-base", &guarded.base, "--token", GUARD_TOKEN])
+        .args(["--no-joints-trial", &no_joints_trial])
         .current_dir(root())
         .stdin(Stdio::null())
         .stdout(Stdio::piped())

@@ -35,6 +35,7 @@ try {
       screenshots: { type: 'string' },
       'upload-valid': { type: 'string' },
       'upload-invalid': { type: 'string' },
+      'no-joints-trial': { type: 'string' },
       'token-base': { type: 'string' },
       token: { type: 'string' },
       chromium: { type: 'string', default: process.env.CHROMIUM || '/usr/bin/chromium' },
@@ -695,7 +696,17 @@ async function liveStudy() {
   const trialOptions = await trialSelect.evaluate((s) => [...s.options].map((o) => o.value)).catch(() => null);
   if (!check(trialOptions !== null, 'select[name="trial"]')) return;
   if (!check(trialOptions.includes(TRIAL), `select[name="trial"] offers trial ${TRIAL}`, show(trialOptions))) return;
+  // A trial without joint sensors greys out the Markovian filter, with the reason (SPEC §3).
+  const markovian = form.locator('input[type="checkbox"][name="filters"][value="markovian"]');
+  if (args['no-joints-trial']) {
+    await trialSelect.selectOption(args['no-joints-trial']);
+    const greyed = await markovian.evaluate((e) => ({ disabled: e.disabled, checked: e.checked }));
+    check(greyed.disabled && !greyed.checked, 'a trial without joints: Markovian disabled and unchecked', show(greyed));
+    const reason = await form.locator('[data-testid="filter-reason"]').textContent();
+    check(/joint sensors/.test(reason || ''), 'a trial without joints: the reason is shown', show(reason));
+  }
   await trialSelect.selectOption(TRIAL);
+  check(!(await markovian.isDisabled()), 'a trial with joints: Markovian enabled');
   for (const [name, wanted] of [
     ['filters', LIVE_STUDY.filters],
     ['calibrations', LIVE_STUDY.calibrations],
