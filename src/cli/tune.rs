@@ -18,7 +18,8 @@ pub struct TuneArgs {
     /// Trial directories (several make a multi-trial study with trials as subjects).
     #[arg(required = true)]
     pub trial_dirs: Vec<PathBuf>,
-    /// Filters to tune, comma separated: local, matricial, markovian, complementary.
+    /// Filters to tune, comma separated: local, matricial, markovian, complementary; default
+    /// every one the trials support (no joint sensors: no markovian).
     #[arg(long, value_delimiter = ',')]
     pub filters: Option<Vec<FilterKind>>,
     /// Calibrations by name (file stem), comma separated; default all of the trial's.
