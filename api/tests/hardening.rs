@@ -227,7 +227,11 @@ async fn cross_site_writes_and_foreign_hosts_are_refused() {
         .client
         .post(app.url("/api/trials"))
         .header("Origin", "http://evil.example")
-        .multipart(trial_form(&trial_files(&bundled_dir())))
+        // Only the manifest: the server answers before reading a body, and a client still
+        // writing megabytes of CSV would see a reset instead of the 403.
+        .multipart(trial_form(
+            &trial_files(&bundled_dir()).into_iter().filter(|(name, _)| name == "trial.toml").collect(),
+        ))
         .send()
         .await
         .unwrap();
