@@ -70,6 +70,14 @@ pub struct Provenance {
     pub residuals: BTreeMap<String, f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub notes: Option<String>,
+    /// The session the calibration was fitted from (file or directory name), when fitted by
+    /// `kftune calibrate`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub session: Option<String>,
+    /// Standard error of each fitted parameter, named by its path in the file
+    /// (`imus.imu.gyroscope.gain[0][0]`), in that parameter's units.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub standard_errors: BTreeMap<String, f64>,
 }
 
 /// The models of one IMU.
@@ -127,8 +135,13 @@ pub enum RateCorrection {
     /// `ω = ω′`.
     #[default]
     None,
-    /// `ω = c₁ ω′ + c₃ ω′³ + c₅ ω′⁵ + …`; `coefficients[axis] = [c₁, c₃, c₅, …]`.
-    OddPolynomial { coefficients: [Vec<f64>; 3] },
+    /// `ω = c₁ ω′ + c₃ ω′³ + c₅ ω′⁵ + …`; `coefficients[axis] = [c₁, c₃, c₅, …]`; valid
+    /// for `|ω′| ≤ valid_range_deg_s` when the file states a range (a fitted one does).
+    OddPolynomial {
+        coefficients: [Vec<f64>; 3],
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        valid_range_deg_s: Option<f64>,
+    },
     /// `ω = s₊ ω′` for `ω′ ≥ 0`, `ω = s₋ ω′` otherwise.
     AsymmetricScale { positive: [f64; 3], negative: [f64; 3] },
     /// `ω = s(ω′) · ω′` with `s` interpolated linearly in `rates_deg_s` (strictly increasing)
@@ -141,7 +154,7 @@ impl RateCorrection {
     pub fn apply(&self, axis: usize, w: f64) -> f64 {
         match self {
             RateCorrection::None => w,
-            RateCorrection::OddPolynomial { coefficients } => {
+            RateCorrection::OddPolynomial { coefficients, .. } => {
                 let w2 = w * w;
                 let mut power = w;
                 let mut acc = 0.0;
@@ -198,6 +211,7 @@ impl RateCorrection {
     pub fn valid_range_deg_s(&self) -> Option<f64> {
         match self {
             RateCorrection::Table { valid_range_deg_s, .. } => Some(*valid_range_deg_s),
+            RateCorrection::OddPolynomial { valid_range_deg_s, .. } => *valid_range_deg_s,
             _ => None,
         }
     }
@@ -345,7 +359,10 @@ fn check_linear(out: &mut Vec<(String, String)>, base: &str, m: &LinearSensorMod
 fn check_rate(out: &mut Vec<(String, String)>, base: &str, r: &RateCorrection) {
     match r {
         RateCorrection::None => {}
-        RateCorrection::OddPolynomial { coefficients } => {
+        RateCorrection::OddPolynomial { coefficients, valid_range_deg_s } => {
+            if valid_range_deg_s.is_some_and(|r| !(r.is_finite() && r > 0.0)) {
+                out.push((format!("{base}.valid_range_deg_s"), "expected a positive number".into()));
+            }
             for (axis, c) in coefficients.iter().enumerate() {
                 if c.is_empty() || c.iter().any(|x| !x.is_finite()) {
                     out.push((
@@ -354,16 +371,21 @@ fn check_rate(out: &mut Vec<(String, String)>, base: &str, r: &RateCorrection) {
                     ));
                     continue;
                 }
-                // r must be increasing over its range of use, or it cannot be inverted.
-                let increasing = (0..=1000).all(|k| {
-                    let w = -600.0 + 1.2 * k as f64;
-                    let (a, b) = (r.apply(axis, w), r.apply(axis, w + 1.2));
+                // r must be increasing over its range of use, or it cannot be inverted: over
+                // the stated valid range, or ±600 deg/s when none is stated.
+                let range = valid_range_deg_s.filter(|r| r.is_finite() && *r > 0.0).unwrap_or(600.0);
+                let step = 2.0 * range / 1000.0;
+                let increasing = (0..1000).all(|k| {
+                    let w = -range + step * k as f64;
+                    let (a, b) = (r.apply(axis, w), r.apply(axis, w + step));
                     b > a
                 });
                 if !increasing {
                     out.push((
                         format!("{base}.coefficients[{axis}]"),
-                        "the polynomial must increase over ±600 deg/s (a rate correction maps rates one to one)".into(),
+                        format!(
+                            "the polynomial must increase over ±{range} deg/s (a rate correction maps rates one to one)"
+                        ),
                     ));
                 }
             }

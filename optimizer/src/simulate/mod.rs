@@ -30,6 +30,7 @@ pub mod gait;
 pub mod instruments;
 pub mod output;
 pub mod sensor;
+pub mod sessions;
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -238,6 +239,8 @@ impl SimulatedTrial {
                 method: "the simulator's true sensor models".into(),
                 residuals: BTreeMap::new(),
                 notes: None,
+                session: None,
+                standard_errors: BTreeMap::new(),
             },
             imus,
         )

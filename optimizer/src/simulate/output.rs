@@ -183,6 +183,8 @@ pub fn provenance(index: usize, simplified: bool, seed: u64, residuals: BTreeMap
         fitted_at: format!("2016-02-{:02}", 1 + 7 * (index - 1)),
         method: method.into(),
         residuals,
+        session: None,
+        standard_errors: BTreeMap::new(),
         notes: Some(format!(
             "Synthetic: the true sensor models seen through the {} protocol's error magnitudes (seed {seed}, repetition {repetition}). Residuals are this calibration's errors against the true sensors at the protocol's own conditions (25 °C).",
             if simplified { "simplified" } else { "complex" }
