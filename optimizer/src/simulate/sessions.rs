@@ -61,8 +61,8 @@ pub struct SessionSpec {
 }
 
 impl SessionSpec {
-    /// The defaults of each protocol: imucal's 360° rotations for Ferraris, the paper's
-    /// ±100…500 deg/s turntable, 12 multipose poses, a 10–40 °C ramp.
+    /// The defaults of each protocol: imucal's 360° rotations for Ferraris, a turntable at
+    /// ±100…450 deg/s, 12 multipose poses, a 10–40 °C ramp.
     pub fn new(protocol: Protocol, seed: u64) -> Self {
         Self {
             protocol,
@@ -73,7 +73,9 @@ impl SessionSpec {
             rotation_angle_deg: -360.0,
             rotation_angle_error_deg: 0.0,
             rotation_s: 4.0,
-            stage_rates_deg_s: vec![100.0, 200.0, 300.0, 400.0, 500.0],
+            // The paper's turntable went to 500 deg/s; a ±500 deg/s part whose sensitivity
+            // is 2 % high clips before that (the session check says so), hence 450.
+            stage_rates_deg_s: vec![100.0, 200.0, 300.0, 400.0, 450.0],
             stage_s: 4.0,
             multipose_poses: 12,
             temperatures_c: if protocol == Protocol::Temperature { vec![10.0, 25.0, 40.0] } else { vec![25.0] },
