@@ -31,6 +31,8 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     /// Repeated-measures ANOVA of a long-format CSV table.
     Anova(cli::anova::AnovaArgs),
+    /// Fit a calibration file from a calibration session (ferraris, turntable, multipose, temperature).
+    Calibrate(cli::calibrate::CalibrateArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +44,7 @@ fn main() -> ExitCode {
         Command::Validate(a) => cli::validate::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Anova(a) => cli::anova::run(a),
+        Command::Calibrate(a) => cli::calibrate::run(a),
     };
     match result {
         Ok(code) => code,

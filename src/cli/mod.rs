@@ -2,6 +2,7 @@
 
 pub mod anova;
 pub mod bench;
+pub mod calibrate;
 pub mod serve;
 pub mod simulate;
 pub mod tune;

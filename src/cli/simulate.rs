@@ -32,6 +32,11 @@ pub struct SimulateArgs {
     /// Write into a non-empty directory, replacing the files the trial consists of.
     #[arg(long)]
     pub force: bool,
+    /// Also record a calibration session of every protocol (ferraris, turntable, multipose,
+    /// temperature) from each IMU's true sensor model, as session directories
+    /// DIR/<segment>-<protocol>/ that `kftune calibrate` reads.
+    #[arg(long, value_name = "DIR")]
+    pub calibration_sessions: Option<PathBuf>,
 }
 
 pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
@@ -74,6 +79,25 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
         trial.clipped_samples,
         start.elapsed().as_secs_f64() * 1e3,
     );
+    if let Some(dir) = &args.calibration_sessions {
+        use optimizer::calibration::Protocol;
+        use optimizer::simulate::sessions::{SessionSpec, record_session, write_session_dir};
+        for sensor in &trial.true_sensors {
+            for protocol in Protocol::ALL {
+                let spec = SessionSpec::new(protocol, args.seed);
+                let session = record_session(&sensor.model, &spec);
+                let out = dir.join(format!("{}-{}", sensor.segment, protocol.name()));
+                write_session_dir(&out, &session, &spec)
+                    .with_context(|| format!("cannot write the session {}", out.display()))?;
+            }
+        }
+        println!(
+            "wrote {} calibration sessions ({} IMUs × ferraris, turntable, multipose, temperature) under {}",
+            4 * trial.true_sensors.len(),
+            trial.true_sensors.len(),
+            dir.display()
+        );
+    }
     if config.duration_s < optimizer::protocol::Protocol::default().min_duration_s() {
         eprintln!(
             "note: {} s is shorter than the study protocol needs ({} s); `kftune validate` will say so",

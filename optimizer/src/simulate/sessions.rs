@@ -322,3 +322,27 @@ pub fn session_csv(s: &Session) -> String {
     }
     out
 }
+
+/// Write `session` as a session directory: `session.csv` and a `session.toml` manifest
+/// stating its rate, sections and the settings `spec` recorded it with.
+pub fn write_session_dir(dir: &std::path::Path, session: &Session, spec: &SessionSpec) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let mut unlabelled = session.clone();
+    let sections = unlabelled.labelled.take().unwrap_or_default();
+    std::fs::write(dir.join("session.csv"), session_csv(&unlabelled))?;
+    let mut toml = format!(
+        "# A simulated {} calibration session (kftune simulate --calibration-sessions, seed {}).\n\
+         data = \"session.csv\"\nsample_rate_hz = {}\ngravity_m_s2 = {}\n",
+        spec.protocol.name(),
+        spec.seed,
+        session.sample_rate_hz,
+        spec.gravity_m_s2
+    );
+    if matches!(spec.protocol, Protocol::Ferraris | Protocol::Temperature) {
+        toml.push_str(&format!("rotation_angle_deg = {}\n", spec.rotation_angle_deg));
+    }
+    for s in &sections {
+        toml.push_str(&format!("\n[[sections]]\nlabel = \"{}\"\nstart = {}\nend = {}\n", s.label, s.start, s.end));
+    }
+    std::fs::write(dir.join(crate::calibration::session::MANIFEST_FILE), toml)
+}
