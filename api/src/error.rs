@@ -42,6 +42,9 @@ pub enum ApiError {
     /// The study request was rejected; `problems` are `{field, message}` objects.
     #[error("{message}")]
     InvalidStudy { message: String, problems: Vec<Value> },
+    /// A calibration session was rejected; `problems` are [`optimizer::trial::Problem`]s.
+    #[error("{message}")]
+    InvalidSession { message: String, problems: Vec<Value> },
     #[error("internal error: {0}")]
     Internal(String),
 }
@@ -57,7 +60,7 @@ pub struct ErrorBody {
 pub struct ErrorDetail {
     /// Stable, machine-readable: `bad_request`, `unauthorized`, `not_found`,
     /// `method_not_allowed`, `conflict`, `payload_too_large`, `unsupported_media_type`,
-    /// `invalid_trial`, `invalid_study`, `internal`.
+    /// `invalid_trial`, `invalid_study`, `invalid_session`, `internal`.
     pub code: String,
     pub message: String,
     /// Every problem found (422 responses only).
@@ -76,7 +79,9 @@ impl ApiError {
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            ApiError::InvalidTrial { .. } | ApiError::InvalidStudy { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::InvalidTrial { .. } | ApiError::InvalidStudy { .. } | ApiError::InvalidSession { .. } => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -92,13 +97,16 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => "unsupported_media_type",
             ApiError::InvalidTrial { .. } => "invalid_trial",
             ApiError::InvalidStudy { .. } => "invalid_study",
+            ApiError::InvalidSession { .. } => "invalid_session",
             ApiError::Internal(_) => "internal",
         }
     }
 
     pub fn body(&self) -> ErrorBody {
         let problems = match self {
-            ApiError::InvalidTrial { problems, .. } | ApiError::InvalidStudy { problems, .. } => problems.clone(),
+            ApiError::InvalidTrial { problems, .. }
+            | ApiError::InvalidStudy { problems, .. }
+            | ApiError::InvalidSession { problems, .. } => problems.clone(),
             _ => Vec::new(),
         };
         ErrorBody { error: ErrorDetail { code: self.code().into(), message: self.to_string(), problems } }
@@ -109,6 +117,14 @@ impl ApiError {
         ApiError::InvalidTrial {
             message: format!("the trial is invalid: {} problem(s)", invalid.problems.len()),
             problems: invalid.problems.iter().map(|p| serde_json::to_value(p).unwrap_or(Value::Null)).collect(),
+        }
+    }
+
+    /// A 422 for a calibration session that cannot be fitted, carrying every problem.
+    pub fn invalid_session(problems: Vec<optimizer::trial::Problem>) -> Self {
+        ApiError::InvalidSession {
+            message: format!("the calibration session cannot be fitted: {} problem(s)", problems.len()),
+            problems: problems.iter().map(|p| serde_json::to_value(p).unwrap_or(Value::Null)).collect(),
         }
     }
 

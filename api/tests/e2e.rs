@@ -327,11 +327,12 @@ async fn the_openapi_document_lists_every_endpoint() {
         ("/api/studies/{id}/convergence", "get"),
         ("/api/studies/{id}/traces", "get"),
         ("/api/parameters", "get"),
+        ("/api/calibrations", "post"),
     ];
     for (path, method) in expected {
         assert!(paths.get(path).and_then(|p| p.get(method)).is_some(), "{method} {path} is missing");
     }
-    assert_eq!(paths.len(), 17);
+    assert_eq!(paths.len(), 18);
     let mut operation_ids: Vec<&str> = paths
         .values()
         .flat_map(|p| p.as_object().unwrap().values())

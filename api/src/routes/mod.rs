@@ -2,9 +2,11 @@
 //! made outside the handlers into the one JSON error shape.
 //!
 //! One module per resource: [`trials`], [`studies`] (status, events, cancel, results,
-//! traces), [`parameters`] (cross-study queries), [`health`], and [`openapi`] (the document
+//! traces), [`parameters`] (cross-study queries), [`calibrations`] (fitting a session),
+//! [`health`], and [`openapi`] (the document
 //! at `GET /api/openapi.json`).
 
+pub mod calibrations;
 pub mod health;
 pub mod openapi;
 pub mod parameters;
@@ -48,6 +50,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/studies/{id}/convergence", get(studies::convergence))
         .route("/api/studies/{id}/traces", get(studies::traces))
         .route("/api/parameters", get(parameters::list))
+        .route("/api/calibrations", post(calibrations::create))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         // The limit is enforced once, here (axum's own default limit is off so that the two

@@ -12,7 +12,7 @@ use axum::Json;
 use serde_json::{Value, json};
 use utoipa::OpenApi;
 
-use super::{health, parameters, studies, trials};
+use super::{calibrations, health, parameters, studies, trials};
 use crate::error::{ErrorBody, ErrorDetail};
 use crate::events::StudyEvent;
 use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, TrialRecord};
@@ -34,11 +34,13 @@ use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, Tr
         studies::result, studies::parameters, studies::results, studies::evaluations, studies::statistics,
         studies::convergence, studies::traces,
         parameters::list,
+        calibrations::create,
     ),
     components(schemas(
         ErrorBody, ErrorDetail, TrialRecord, StudyRecord, StudyState, Progress, GaRunRecord, RunStatus, StudyEvent,
         studies::CreateStudyRequest, studies::StudyCreated, studies::TraceResponse, studies::SegmentTrace,
         parameters::TunedParameters, health::Health,
+        calibrations::CalibrationRequest, calibrations::CalibrationFitted,
     )),
     modifiers(&BearerToken),
     tags(
@@ -47,6 +49,7 @@ use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, Tr
         (name = "results", description = "The parts of a completed study's result (the CLI's JSON)"),
         (name = "parameters", description = "Tuned parameters across studies"),
         (name = "health", description = "Liveness"),
+        (name = "calibrations", description = "Fit a calibration file from a calibration session (nothing stored)"),
     ),
 )]
 struct ApiDoc;

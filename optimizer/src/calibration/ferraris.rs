@@ -288,7 +288,8 @@ mod tests {
         let gyr_counts = |w: Vector3<f64>, a: Vector3<f64>| {
             model.gyr_gain.try_inverse().unwrap() * w + model.gyr_bias + model.g_sensitivity * a
         };
-        let pose = |p: usize| Vector3::from_fn(|i, _| if i == p / 2 { if p % 2 == 0 { g } else { -g } } else { 0.0 });
+        let pose =
+            |p: usize| Vector3::from_fn(|i, _| if i == p / 2 { if p.is_multiple_of(2) { g } else { -g } } else { 0.0 });
         let n_rot = 1000;
         FerrarisStats {
             pose_acc: std::array::from_fn(|p| acc_counts(pose(p))),

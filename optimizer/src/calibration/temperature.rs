@@ -29,6 +29,9 @@ enum Run {
     Rotation { axis: usize, samples: usize },
 }
 
+/// One static section of a pose: temperature, mean accelerometer and gyro counts.
+type PosePoint = (f64, Vector3<f64>, Vector3<f64>);
+
 /// Ordinary least squares of `y` on `t`: (value at `t0`, slope); a constant when the `t`
 /// do not spread.
 fn regress(points: &[(f64, Vector3<f64>)], t0: f64) -> (Vector3<f64>, Vector3<f64>) {
@@ -47,7 +50,7 @@ fn regress(points: &[(f64, Vector3<f64>)], t0: f64) -> (Vector3<f64>, Vector3<f6
 fn solve(x: &[f64], runs: &[Run], o: &FitOptions, fs: f64) -> Option<ImuCalibration> {
     let at = |k: usize| Vector3::new(x[k], x[k + 1], x[k + 2]);
     let t0 = o.reference_temperature_c;
-    let mut pose_points: [Vec<(f64, Vector3<f64>, Vector3<f64>)>; 6] = Default::default();
+    let mut pose_points: [Vec<PosePoint>; 6] = Default::default();
     let mut pose_samples = [0usize; 6];
     for (i, run) in runs.iter().enumerate() {
         if let Run::Pose { index, samples } = run {
