@@ -10,11 +10,13 @@ import * as trials from "./views/trials.js";
 import * as studies from "./views/studies.js";
 import * as study from "./views/study.js";
 import * as parameters from "./views/parameters.js";
+import * as calibrations from "./views/calibrations.js";
 
 const routes = [
   { pattern: /^\/trials$/, view: "trials", nav: "trials", render: trials.render },
   { pattern: /^\/studies$/, view: "studies", nav: "studies", render: studies.render },
   { pattern: /^\/parameters$/, view: "parameters", nav: "parameters", render: parameters.renderAll },
+  { pattern: /^\/calibrations$/, view: "calibrations", nav: "calibrations", render: calibrations.render },
   {
     pattern: /^\/studies\/(\d+)(?:\/(table1|parameters|traces|intervals|convergence|anova))?$/,
     view: (m) => study.viewName(m[2] || "table1"),
