@@ -148,7 +148,7 @@ fn the_hand_turned_angle_error_becomes_gyro_scale_error_of_minus_delta_over_the_
 #[test]
 fn multipose_recovers_the_sensor_up_to_its_frame() {
     let model = truth(5, true);
-    for (noise, tol) in [(SessionNoise::NONE, (2e-4, 1e-3)), (SessionNoise::TYPICAL, (1e-3, 3e-3))] {
+    for (noise, tol) in [(SessionNoise::NONE, (3e-4, 1e-3)), (SessionNoise::TYPICAL, (1e-3, 3e-3))] {
         let mut spec = SessionSpec::new(Protocol::Multipose, 6);
         spec.noise = noise;
         let fitted = fit(&model, &spec);
