@@ -89,3 +89,66 @@ fn ferraris_fit_reproduces_imucal_physical_values() {
     assert!(p.residuals.contains_key("static.accel_error_m_s2_rms"), "{:?}", p.residuals.keys());
     assert!(p.standard_errors.get("imus.imu.gyroscope.gain[0][0]").is_some_and(|e| *e > 0.0));
 }
+
+/// The second pair: imucal's example session (already in m/s² and deg/s, 102.4 Hz) with its
+/// section list (`start`/`end` samples, end exclusive as imucal's `iloc[start:end]`); the
+/// fitted calibration applied to the session reproduces `ferraris_example.csv` (imucal's
+/// calibrated first 50 rows).
+#[test]
+fn ferraris_fit_of_imucal_example_session_reproduces_its_calibrated_rows() {
+    type Example = (Session, Vec<[f64; 6]>);
+    let read = |dir: &Path| -> Result<Example, String> {
+        let bytes = std::fs::read(dir.join("example_ferraris_session.csv")).map_err(|e| e.to_string())?;
+        let mut session =
+            optimizer::calibration::session::parse_session_csv(&bytes, "example_ferraris_session.csv", 102.4)
+                .map_err(|p| format!("{p:?}"))?;
+        let list: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(dir.join("example_ferraris_session_list.json")).map_err(|e| e.to_string())?,
+        )
+        .map_err(|e| e.to_string())?;
+        let sections = list
+            .as_object()
+            .ok_or("the section list is not an object")?
+            .iter()
+            .map(|(label, r)| optimizer::calibration::session::Section {
+                label: label.clone(),
+                start: r["start"].as_u64().unwrap_or(0) as usize,
+                end: r["end"].as_u64().unwrap_or(0) as usize,
+            })
+            .collect();
+        session.labelled = Some(sections);
+        let mut rows = Vec::new();
+        let mut reader = csv::Reader::from_path(dir.join("ferraris_example.csv")).map_err(|e| e.to_string())?;
+        let headers = reader.headers().map_err(|e| e.to_string())?.clone();
+        let col = |name: &str| headers.iter().position(|h| h == name).ok_or(format!("ferraris_example.csv: no {name}"));
+        let cols = [col("acc_x")?, col("acc_y")?, col("acc_z")?, col("gyr_x")?, col("gyr_y")?, col("gyr_z")?];
+        for record in reader.records() {
+            let record = record.map_err(|e| e.to_string())?;
+            rows.push(cols.map(|c| record[c].parse::<f64>().unwrap_or(f64::NAN)));
+        }
+        Ok((session, rows))
+    };
+    let (session, expected) = match real::load("imucal-ferraris", read) {
+        Loaded::Present(d) => d,
+        Loaded::Absent(missing) => {
+            println!(
+                "SKIPPED ferraris_fit_of_imucal_example_session_reproduces_its_calibrated_rows: {} — nothing was checked",
+                missing.0
+            );
+            return;
+        }
+    };
+    let fit = fit_session(&session, Protocol::Ferraris, &FitOptions::default())
+        .unwrap_or_else(|p| panic!("the example session must fit: {p:?}"));
+    let ours = convert_segment(&fit.file, &fit.file.imus["imu"], &session.acc, &session.gyr, None);
+    assert_eq!(expected.len(), 50);
+    let mut worst = 0.0f64;
+    for (k, row) in expected.iter().enumerate() {
+        for axis in 0..3 {
+            worst = worst.max((ours.acc[axis][k] - row[axis]).abs() / row[axis].abs().max(1.0));
+            worst = worst.max((ours.gyr[axis][k] - row[3 + axis]).abs() / row[3 + axis].abs().max(1.0));
+        }
+    }
+    println!("imucal example session: worst relative difference {worst:.2e} over 50 rows");
+    assert!(worst <= 1e-6, "differs from imucal's calibrated rows by {worst:e}");
+}
