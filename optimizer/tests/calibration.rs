@@ -455,3 +455,74 @@ fn fitting_is_deterministic() {
     let b = fit_session(&record_session(&model, &spec), Protocol::Multipose, &options(&spec)).unwrap();
     assert_eq!(a, b);
 }
+
+#[test]
+fn standard_errors_match_the_spread_over_repeated_sessions() {
+    // The same sensor and motions recorded 24 times with independent white noise: each reported standard
+    // error must be the spread of its parameter over the repetitions, within the sampling
+    // error of a 24-sample spread (a factor ~1.4 either way at 95 %; 1.6 allowed).
+    let model = truth(30, true);
+    for (protocol, names) in [
+        (
+            Protocol::Ferraris,
+            ["imus.imu.accelerometer.bias[0]", "imus.imu.gyroscope.gain[1][1]", "imus.imu.gyroscope.bias[2]"],
+        ),
+        (
+            Protocol::Multipose,
+            ["imus.imu.accelerometer.bias[0]", "imus.imu.gyroscope.gain[1][1]", "imus.imu.accelerometer.gain[2][2]"],
+        ),
+    ] {
+        let mut values: Vec<[f64; 3]> = Vec::new();
+        let mut reported = [0.0; 3];
+        for seed in 0..24 {
+            let spec = SessionSpec { noise_seed: 100 + seed, ..SessionSpec::new(protocol, 99) };
+            let f = fit_session(&record_session(&model, &spec), protocol, &options(&spec)).unwrap();
+            let flat = flatten_numbers(&serde_json::to_value(&f.file).unwrap(), String::new());
+            values.push(names.map(|n| flat[n]));
+            for (i, n) in names.iter().enumerate() {
+                reported[i] += f.file.provenance.standard_errors[*n] / 24.0;
+            }
+        }
+        for i in 0..3 {
+            let mean = values.iter().map(|v| v[i]).sum::<f64>() / 24.0;
+            let sd = (values.iter().map(|v| (v[i] - mean).powi(2)).sum::<f64>() / 23.0).sqrt();
+            let ratio = reported[i] / sd;
+            println!(
+                "{} {}: reported SE {:.3e}, spread over 24 sessions {sd:.3e} (ratio {ratio:.2})",
+                protocol.name(),
+                names[i],
+                reported[i]
+            );
+            assert!(
+                (1.0 / 1.6..=1.6).contains(&ratio),
+                "{} {}: SE {} vs spread {sd}",
+                protocol.name(),
+                names[i],
+                reported[i]
+            );
+        }
+    }
+}
+
+/// Every number of a JSON value by its path (`accelerometer.gain[0][1]`), from the IMU entry.
+fn flatten_numbers(v: &serde_json::Value, path: String) -> std::collections::BTreeMap<String, f64> {
+    let mut out = std::collections::BTreeMap::new();
+    match v {
+        serde_json::Value::Number(n) => {
+            out.insert(path, n.as_f64().unwrap());
+        }
+        serde_json::Value::Array(a) => {
+            for (i, x) in a.iter().enumerate() {
+                out.extend(flatten_numbers(x, format!("{path}[{i}]")));
+            }
+        }
+        serde_json::Value::Object(m) => {
+            for (k, x) in m {
+                let p = if path.is_empty() { k.clone() } else { format!("{path}.{k}") };
+                out.extend(flatten_numbers(x, p));
+            }
+        }
+        _ => {}
+    }
+    out
+}

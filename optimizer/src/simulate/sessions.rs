@@ -57,7 +57,10 @@ pub struct SessionSpec {
     /// Temperatures: the session's (one) or the temperature protocol's plateaus, °C.
     pub temperatures_c: Vec<f64>,
     pub noise: SessionNoise,
+    /// Seed of the motions (multipose attitudes).
     pub seed: u64,
+    /// Seed of the noise (the same motions with independent noise: another value).
+    pub noise_seed: u64,
 }
 
 impl SessionSpec {
@@ -81,6 +84,7 @@ impl SessionSpec {
             temperatures_c: if protocol == Protocol::Temperature { vec![10.0, 25.0, 40.0] } else { vec![25.0] },
             noise: SessionNoise::TYPICAL,
             seed,
+            noise_seed: seed,
         }
     }
 
@@ -217,7 +221,7 @@ pub fn record_session(model: &ImuCalibration, spec: &SessionSpec) -> Session {
         model,
         spec,
         wrapper,
-        rng: SeededRng::derived(spec.seed, &["sim", "calibration_session", spec.protocol.name()]),
+        rng: SeededRng::derived(spec.noise_seed, &["sim", "calibration_session", spec.protocol.name()]),
         nominal_gyro: nominal(&model.gyroscope.gain),
         nominal_acc: nominal(&model.accelerometer.gain),
         acc: Default::default(),
