@@ -142,4 +142,19 @@ fn simulated_sessions_of_every_protocol_calibrate() {
         assert!(file.check().is_empty(), "{protocol}: {:?}", file.check());
         assert!(file.imus.contains_key("shank") && !file.provenance.standard_errors.is_empty(), "{protocol}");
     }
+    // The temperature protocol combined with the turntable's.
+    let out = tmp.path().join("combined.json");
+    let run = kftune()
+        .args(["calibrate", "--protocol", "turntable", "--imu", "shank", "--temperature-session"])
+        .arg(sessions.join("shank-temperature"))
+        .arg("--out")
+        .arg(&out)
+        .arg(sessions.join("shank-turntable"))
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let file = CalibrationFile::from_json(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let shank = &file.imus["shank"];
+    assert!(shank.gyroscope.bias_per_degc.iter().any(|b| *b != 0.0), "temperature terms added");
+    assert!(matches!(shank.gyroscope.rate_correction, optimizer::calibration::RateCorrection::Table { .. }));
 }

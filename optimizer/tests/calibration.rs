@@ -526,3 +526,52 @@ fn flatten_numbers(v: &serde_json::Value, path: String) -> std::collections::BTr
     }
     out
 }
+
+#[test]
+fn the_temperature_terms_combine_with_a_turntable_fit() {
+    // A turntable session at 35 °C and a temperature session (10–40 °C) of a sensor with
+    // temperature terms: combined, the file converts the stage rates right at 15 °C too.
+    let model = truth(40, false);
+    let mut tt = SessionSpec::new(Protocol::Turntable, 41);
+    tt.temperatures_c = vec![35.0];
+    let mut base = fit_session(&record_session(&model, &tt), Protocol::Turntable, &options(&tt)).unwrap();
+    let plain = base.file.imus["imu"].clone();
+    let ts = SessionSpec::new(Protocol::Temperature, 42);
+    let t_fit = fit_session(&record_session(&model, &ts), Protocol::Temperature, &options(&ts)).unwrap();
+    optimizer::calibration::with_temperature_terms(&mut base, &t_fit, Some(35.0));
+    let combined = &base.file.imus["imu"];
+    let file = optimizer::calibration::CalibrationFile {
+        format_version: 1,
+        protocol: "t".into(),
+        units: optimizer::calibration::fit::fitted_units(),
+        provenance: Default::default(),
+        imus: Default::default(),
+    };
+    let error_at = |fitted: &ImuCalibration, temp: f64| {
+        let mut worst = 0.0f64;
+        for axis in 0..3 {
+            for w in [-300.0, 100.0, 300.0] {
+                let mut up = [0.0; 3];
+                up[(axis + 1) % 3] = 9.81;
+                let mut rate = [0.0; 3];
+                rate[axis] = w;
+                let (ua, ug) = counts_for(&file, &model, up, rate, temp);
+                let p = optimizer::calibration::convert::convert_segment(
+                    &file,
+                    fitted,
+                    &ua.map(|x| vec![x]),
+                    &ug.map(|x| vec![x]),
+                    Some(&[temp]),
+                );
+                worst = worst.max((p.gyr[axis][0] - w).abs());
+            }
+        }
+        worst
+    };
+    let (plain_err, combined_err) = (error_at(&plain, 15.0), error_at(combined, 15.0));
+    println!(
+        "turntable fitted at 35 °C, rates at 15 °C: worst error {plain_err:.3} deg/s alone, {combined_err:.3} deg/s with the temperature terms"
+    );
+    assert!(combined_err < 0.5 * plain_err, "{combined_err} vs {plain_err}");
+    assert!(error_at(combined, 35.0) < 0.1, "at the turntable's own temperature: {}", error_at(combined, 35.0));
+}

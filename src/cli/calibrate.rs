@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use optimizer::calibration::session::SessionSettings;
-use optimizer::calibration::{FitOptions, Protocol, RateForm, fit_session, read_session};
+use optimizer::calibration::{FitOptions, Protocol, RateForm, fit_session, read_session, with_temperature_terms};
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum ProtocolArg {
@@ -63,6 +63,10 @@ pub struct CalibrateArgs {
     /// Odd degree of the polynomial correction.
     #[arg(long, default_value_t = 3)]
     pub polynomial_degree: usize,
+    /// A temperature-protocol session of the same IMU whose temperature terms (b₁, M₁) are
+    /// added to this fit (the temperature protocol combined with any other).
+    #[arg(long, value_name = "SESSION")]
+    pub temperature_session: Option<PathBuf>,
     /// The fit's date for the provenance [default: today, UTC].
     #[arg(long)]
     pub fitted_at: Option<String>,
@@ -101,8 +105,16 @@ pub fn run(args: CalibrateArgs) -> anyhow::Result<ExitCode> {
             fitted_at: args.fitted_at.clone().unwrap_or_else(today_utc),
             ..FitOptions::default()
         }
-        .with_settings(&flags.or(&session.settings));
-        fit_session(&session, protocol, &options)
+        .with_settings(&flags.clone().or(&session.settings));
+        let mut fit = fit_session(&session, protocol, &options)?;
+        if let Some(path) = &args.temperature_session {
+            let t_session = read_session(path, args.sample_rate_hz)?;
+            let t_options = options.clone().with_settings(&flags.clone().or(&t_session.settings));
+            let t_fit = fit_session(&t_session, Protocol::Temperature, &t_options)?;
+            let base_temperature = session.temperature_c.as_ref().map(|t| t.iter().sum::<f64>() / t.len() as f64);
+            with_temperature_terms(&mut fit, &t_fit, base_temperature);
+        }
+        Ok(fit)
     });
     let fit = match fit {
         Ok(f) => f,

@@ -253,6 +253,48 @@ pub fn fit_session(session: &Session, protocol: Protocol, options: &FitOptions) 
     Ok(Fit { file, sections })
 }
 
+/// Combine a fit with the temperature terms of a `temperature` fit of the same IMU (the
+/// temperature protocol's b₁ and M₁ added to another protocol's model, e.g. a turntable's).
+/// The base session's temperature `base_temperature_c` (its mean, or T₀ when it has none) moves
+/// its b and M to T₀ along those terms: `M₀ = M(T_s) − M₁ (T_s − T₀)`, likewise b.
+pub fn with_temperature_terms(base: &mut Fit, temperature: &Fit, base_temperature_c: Option<f64>) {
+    let Some(t) = temperature.file.imus.values().next().cloned() else { return };
+    let t0 = t.reference_temperature;
+    let shift = base_temperature_c.map_or(0.0, |ts| ts - t0);
+    for imu in base.file.imus.values_mut() {
+        imu.reference_temperature = t0;
+        let (a, ta) = (&mut imu.accelerometer, &t.accelerometer);
+        let (g, tg) = (&mut imu.gyroscope, &t.gyroscope);
+        for i in 0..3 {
+            a.bias[i] -= ta.bias_per_degc[i] * shift;
+            g.bias[i] -= tg.bias_per_degc[i] * shift;
+            for j in 0..3 {
+                a.gain[i][j] -= ta.gain_per_degc[i][j] * shift;
+                g.gain[i][j] -= tg.gain_per_degc[i][j] * shift;
+            }
+        }
+        a.bias_per_degc = ta.bias_per_degc;
+        a.gain_per_degc = ta.gain_per_degc;
+        g.bias_per_degc = tg.bias_per_degc;
+        g.gain_per_degc = tg.gain_per_degc;
+    }
+    let p = &mut base.file.provenance;
+    p.method = format!(
+        "{} Temperature terms (b₁, M₁) from a second session: {}",
+        p.method, temperature.file.provenance.method
+    );
+    for (k, v) in &temperature.file.provenance.standard_errors {
+        if k.contains("_per_degc") {
+            let name = base.file.imus.keys().next().cloned().unwrap_or_default();
+            let rest = k.split_once('.').and_then(|(_, r)| r.split_once('.')).map_or(k.as_str(), |(_, r)| r);
+            p.standard_errors.insert(format!("imus.{name}.{rest}"), *v);
+        }
+    }
+    if let Some(s) = &temperature.file.provenance.session {
+        p.notes = Some(format!("temperature terms from session {s}"));
+    }
+}
+
 /// The units every fitted file is written in.
 pub fn fitted_units() -> CalibrationUnits {
     use super::file::{RawUnit, TemperatureUnit};

@@ -33,5 +33,5 @@ pub use file::{
     CALIBRATION_FORMAT_VERSION, CalibrationFile, CalibrationUnits, GyroscopeModel, ImuCalibration, LinearSensorModel,
     Provenance, RateCorrection,
 };
-pub use fit::{Fit, FitOptions, Protocol, RateForm, SectionResidual, fit_session};
+pub use fit::{Fit, FitOptions, Protocol, RateForm, SectionResidual, fit_session, with_temperature_terms};
 pub use session::{Session, read_session};
