@@ -51,6 +51,9 @@ pub enum ApiError {
     /// Too many requests of one kind in progress; retry after `retry_after_s` seconds.
     #[error("{message}")]
     Busy { message: String, retry_after_s: u64 },
+    /// A calibration session was rejected; `problems` are [`optimizer::trial::Problem`]s.
+    #[error("{message}")]
+    InvalidSession { message: String, problems: Vec<Value> },
     /// The detail is logged with the request id, never sent.
     #[error("internal error")]
     Internal(String),
@@ -72,7 +75,7 @@ pub struct ErrorBody {
 pub struct ErrorDetail {
     /// Stable, machine-readable: `bad_request`, `unauthorized`, `not_found`,
     /// `method_not_allowed`, `conflict`, `payload_too_large`, `unsupported_media_type`,
-    /// `invalid_trial`, `invalid_study`, `forbidden`, `busy`, `internal`.
+    /// `invalid_trial`, `invalid_study`, `invalid_session`, `forbidden`, `busy`, `internal`.
     pub code: String,
     pub message: String,
     /// The request's id (500 responses): the service log has the details under it.
@@ -95,7 +98,9 @@ impl ApiError {
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::PayloadTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            ApiError::InvalidTrial { .. } | ApiError::InvalidStudy { .. } => StatusCode::UNPROCESSABLE_ENTITY,
+            ApiError::InvalidTrial { .. } | ApiError::InvalidStudy { .. } | ApiError::InvalidSession { .. } => {
+                StatusCode::UNPROCESSABLE_ENTITY
+            }
             ApiError::Busy { .. } => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -114,13 +119,16 @@ impl ApiError {
             ApiError::InvalidTrial { .. } => "invalid_trial",
             ApiError::InvalidStudy { .. } => "invalid_study",
             ApiError::Busy { .. } => "busy",
+            ApiError::InvalidSession { .. } => "invalid_session",
             ApiError::Internal(_) => "internal",
         }
     }
 
     pub fn body(&self) -> ErrorBody {
         let problems = match self {
-            ApiError::InvalidTrial { problems, .. } | ApiError::InvalidStudy { problems, .. } => problems.clone(),
+            ApiError::InvalidTrial { problems, .. }
+            | ApiError::InvalidStudy { problems, .. }
+            | ApiError::InvalidSession { problems, .. } => problems.clone(),
             _ => Vec::new(),
         };
         ErrorBody {
@@ -133,6 +141,14 @@ impl ApiError {
         ApiError::InvalidTrial {
             message: format!("the trial is invalid: {} problem(s)", invalid.problems.len()),
             problems: invalid.problems.iter().map(|p| serde_json::to_value(p).unwrap_or(Value::Null)).collect(),
+        }
+    }
+
+    /// A 422 for a calibration session that cannot be fitted, carrying every problem.
+    pub fn invalid_session(problems: Vec<optimizer::trial::Problem>) -> Self {
+        ApiError::InvalidSession {
+            message: format!("the calibration session cannot be fitted: {} problem(s)", problems.len()),
+            problems: problems.iter().map(|p| serde_json::to_value(p).unwrap_or(Value::Null)).collect(),
         }
     }
 

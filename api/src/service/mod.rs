@@ -3,9 +3,10 @@
 //! the functions here speak in the service's records and [`crate::error::ApiError`], and
 //! know nothing of HTTP bodies, headers or status codes beyond the error they return.
 //!
-//! One module per resource: [`trials`], [`studies`], [`health`], [`results`] (the parts of
+//! One module per resource: [`trials`], [`studies`], [`calibrations`], [`health`], [`results`] (the parts of
 //! a stored result) and [`traces`] (per-sample filter runs recomputed for plots).
 
+pub(crate) mod calibrations;
 pub(crate) mod health;
 pub(crate) mod results;
 pub(crate) mod studies;
