@@ -1,5 +1,9 @@
 //! Metrics of one evaluation (SPEC §7): per segment RMSE and mean absolute error (ME)
 //! against the reference, and the fraction of steps whose update used the accelerometer.
+//!
+//! Samples where the reference has a gap (an occluded marker, NaN) are not scored: RMSE and
+//! ME are over the samples that have a reference, and each score says what fraction of the
+//! window that was ([`SegmentScore::scored_fraction`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -12,6 +16,18 @@ pub struct SegmentScore {
     pub me_deg: f64,
     /// Fraction of scored steps whose update used this segment's accelerometer.
     pub accel_fraction: f64,
+    /// Fraction of the window's samples that have a reference and so are in RMSE and ME
+    /// (1 without reference gaps, and then left out of JSON).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub scored_fraction: f64,
+}
+
+pub(crate) fn one() -> f64 {
+    1.0
+}
+
+pub(crate) fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 /// The scores of one evaluation (one filter, one window, one parameter vector).

@@ -27,9 +27,12 @@ pub fn run(args: ValidateArgs) -> anyhow::Result<ExitCode> {
                 trial.calibration_names().join(", "),
             );
             if args.json {
-                println!("{}", serde_json::json!({ "valid": true, "summary": summary }));
+                println!("{}", serde_json::json!({ "valid": true, "summary": summary, "repairs": trial.repairs }));
             } else {
                 println!("{summary}");
+                for r in &trial.repairs {
+                    println!("repaired: {r}");
+                }
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -36,6 +36,8 @@ pub struct LaneScores<const L: usize> {
     pub any_used: [f64; L],
     /// Number of scored steps.
     pub scored: usize,
+    /// Per segment: how many of them have a reference (the rest are reference gaps).
+    pub referenced: Vec<usize>,
 }
 
 /// Per-step output of a single run, for plots: estimates and which accelerometers were used.
@@ -151,24 +153,38 @@ struct SegmentAcc<const L: usize> {
 impl<const L: usize> SegmentAcc<L> {
     const ZERO: Self = Self { sq: [0.0; L], abs: [0.0; L], used: [0.0; L] };
 
+    /// Score one step; `base` is NaN where the reference has a gap, and then only the
+    /// accelerometer use counts (each accumulator sees the same additions in the same order
+    /// as without gaps, so a gap-free trial's numbers are unchanged).
     #[inline(always)]
     fn add(&mut self, base: f64, delta: &[f64; L], used: &[f64; L]) {
+        for l in 0..L {
+            self.used[l] += used[l];
+        }
+        if base.is_nan() {
+            return;
+        }
         for l in 0..L {
             let err = base + delta[l];
             self.sq[l] += err * err;
             self.abs[l] += err.abs();
-            self.used[l] += used[l];
         }
     }
 }
 
-fn into_scores<const L: usize>(acc: &[SegmentAcc<L>], any: [f64; L], scored: usize) -> LaneScores<L> {
+fn into_scores<const L: usize>(
+    data: &PreparedInputs,
+    acc: &[SegmentAcc<L>],
+    any: [f64; L],
+    run: &Run,
+) -> LaneScores<L> {
     LaneScores {
         sum_sq: acc.iter().map(|a| a.sq).collect(),
         sum_abs: acc.iter().map(|a| a.abs).collect(),
         accel_used: acc.iter().map(|a| a.used).collect(),
         any_used: any,
-        scored,
+        scored: run.scored_len(),
+        referenced: referenced_counts(data, run),
     }
 }
 
@@ -248,7 +264,7 @@ pub fn gated<const L: usize, const JOINT: bool>(
             tr.record(data, k, &c, |i| state[i].xt[0], lane0_bits(&mask));
         }
     }
-    into_scores(&acc, any_used, run.scored_len())
+    into_scores(data, &acc, any_used, &run)
 }
 
 /// Complementary-filter parameters of `L` lanes.
@@ -308,7 +324,7 @@ pub fn complementary<const L: usize>(
             tr.record(data, k, &c, |i| delta[i][0], lane0_bits(&mask));
         }
     }
-    into_scores(&acc, any_used, run.scored_len())
+    into_scores(data, &acc, any_used, &run)
 }
 
 /// Markovian parameters of `L` lanes.
@@ -417,6 +433,7 @@ pub fn markovian<V: Lanes8, const L: usize>(
         accel_used: s.accel_used.iter().map(narrow).collect(),
         any_used: narrow(&s.any_used),
         scored: s.scored,
+        referenced: s.referenced,
     }
 }
 
@@ -528,9 +545,13 @@ fn markovian_fixed<V: Lanes8, const M: usize>(
         if k >= run.score_start {
             let mask = V::from_array(mask_theta);
             for i in 0..n {
-                let err = V::splat(data.e[row + i] + c[i]).add(x[2 * i]);
-                sq[i] = sq[i].add(err.mul(err));
-                ab[i] = ab[i].add(err.abs());
+                let base = data.e[row + i] + c[i];
+                // NaN: the reference has a gap here, the step is not scored.
+                if !base.is_nan() {
+                    let err = V::splat(base).add(x[2 * i]);
+                    sq[i] = sq[i].add(err.mul(err));
+                    ab[i] = ab[i].add(err.abs());
+                }
                 if i == theta {
                     used[i] = used[i].add(mask);
                 }
@@ -547,5 +568,10 @@ fn markovian_fixed<V: Lanes8, const M: usize>(
         accel_used: used.iter().map(|v| v.to_array()).collect(),
         any_used: any_used.to_array(),
         scored: run.scored_len(),
+        referenced: referenced_counts(data, &run),
     }
+}
+
+fn referenced_counts(data: &PreparedInputs, run: &Run) -> Vec<usize> {
+    (0..data.segments).map(|i| data.referenced_samples(i, run)).collect()
 }

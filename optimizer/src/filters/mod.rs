@@ -111,7 +111,6 @@ pub fn baseline_trace(data: &PreparedInputs, baseline: Baseline, run: Run) -> Ve
 pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) -> Evaluation {
     let c = data.gyro_offsets(run.init);
     let n = data.segments;
-    let scored = run.scored_len() as f64;
     let segments: Vec<SegmentScore> = (0..n)
         .map(|i| {
             let (mut sq, mut abs) = (0.0, 0.0);
@@ -120,13 +119,18 @@ pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) ->
                     Baseline::GyroOnly => data.e[k * n + i] + c[i],
                     Baseline::AccelOnly => data.d[k * n + i] + data.e[k * n + i],
                 };
+                if err.is_nan() {
+                    continue; // a reference gap: not scored
+                }
                 sq += err * err;
                 abs += err.abs();
             }
+            let scored = data.referenced_samples(i, &run) as f64;
             SegmentScore {
                 rmse_deg: (sq / scored).sqrt(),
                 me_deg: abs / scored,
                 accel_fraction: if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 },
+                scored_fraction: scored / run.scored_len() as f64,
             }
         })
         .collect();
@@ -141,10 +145,15 @@ fn to_evaluation<const L: usize>(
 ) -> Evaluation {
     let n = s.scored as f64;
     let segments: Vec<SegmentScore> = (0..data.segments)
-        .map(|i| SegmentScore {
-            rmse_deg: (s.sum_sq[i][lane] / n).sqrt(),
-            me_deg: s.sum_abs[i][lane] / n,
-            accel_fraction: s.accel_used[i][lane] / n,
+        .map(|i| {
+            // RMSE and ME over the samples with a reference; accelerometer use over all steps.
+            let scored = s.referenced[i] as f64;
+            SegmentScore {
+                rmse_deg: (s.sum_sq[i][lane] / scored).sqrt(),
+                me_deg: s.sum_abs[i][lane] / scored,
+                accel_fraction: s.accel_used[i][lane] / n,
+                scored_fraction: scored / n,
+            }
         })
         .collect();
     // Local and complementary filters are one filter per segment: their accelerometer use is

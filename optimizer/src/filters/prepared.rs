@@ -35,6 +35,9 @@ pub struct PreparedInputs {
     pub je: Vec<f64>,
     /// Per joint: (proximal, distal, sign).
     pub joint_links: Vec<(usize, usize, f64)>,
+    /// `referenced[k * segments + i]`: how many of samples `0..k` have a reference for
+    /// segment i (NaN reference = a gap, not scored); `len + 1` rows.
+    pub referenced: Vec<u32>,
 }
 
 /// Which samples a filter run covers: it starts at `init` (x = 0, P = P₀, gyro angle
@@ -97,7 +100,34 @@ impl PreparedInputs {
             }
         }
         let joint_links = inputs.joints.iter().map(|j| (j.proximal, j.distal, j.sign)).collect();
-        Self { segments: n, joints: nj, len, dt: inputs.dt, d, e, rho, most_reliable, rho_min, je, joint_links, inputs }
+        let mut referenced = vec![0u32; (len + 1) * n];
+        for k in 0..len {
+            for i in 0..n {
+                let has = u32::from(!inputs.segments[i].reference_deg[k].is_nan());
+                referenced[(k + 1) * n + i] = referenced[k * n + i] + has;
+            }
+        }
+        Self {
+            segments: n,
+            joints: nj,
+            len,
+            dt: inputs.dt,
+            d,
+            e,
+            rho,
+            most_reliable,
+            rho_min,
+            je,
+            joint_links,
+            referenced,
+            inputs,
+        }
+    }
+
+    /// How many of `run`'s scored samples have a reference for segment `i`.
+    pub fn referenced_samples(&self, i: usize, run: &Run) -> usize {
+        let n = self.segments;
+        (self.referenced[run.end * n + i] - self.referenced[run.score_start * n + i]) as usize
     }
 
     /// The gyro offsets c = θ₀ − Ω[init] of every segment for a run initialised at `init`.

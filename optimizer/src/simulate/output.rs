@@ -13,8 +13,8 @@ use super::instruments;
 use super::sensor::{SensorOutput, TrueSensor};
 use crate::calibration::{CalibrationFile, Provenance};
 use crate::trial::manifest::{
-    AccelerationUnit, AngleTable, AngleUnit, AngularRateUnit, ImuFormat, ImuTable, JointSpec, JointTable,
-    MANIFEST_FORMAT_VERSION, Manifest, Metadata, SegmentSpec, TimeUnit,
+    AngleTable, AngleUnit, ImuFormat, ImuTable, JointSpec, JointTable, MANIFEST_FORMAT_VERSION, Manifest, Metadata,
+    SegmentSpec, TimeUnit,
 };
 use crate::trial::write::{CsvTable, NumberFormat};
 
@@ -80,6 +80,9 @@ fn angle_table(file: &str) -> AngleTable {
         angle_unit: AngleUnit::Degrees,
         columns: SEGMENTS.iter().map(|s| (s.to_string(), format!("{s}_deg"))).collect(),
         ignored_columns: Vec::new(),
+        csv: Default::default(),
+        time_offset_s: 0.0,
+        allow_gaps: false,
     }
 }
 
@@ -144,9 +147,12 @@ pub fn manifest(
             time_unit: TimeUnit::Seconds,
             sample_rate_hz: config.imu_rate_hz,
             format: ImuFormat::Raw,
-            acc_unit: AccelerationUnit::MetresPerSecondSquared,
-            gyr_unit: AngularRateUnit::DegreesPerSecond,
+            acc_unit: None,
+            gyr_unit: None,
             ignored_columns: Vec::new(),
+            csv: Default::default(),
+            time_offset_s: 0.0,
+            clock_repair: None,
         },
         segments,
         reference: angle_table("reference.csv"),
@@ -157,6 +163,9 @@ pub fn manifest(
             angle_unit: AngleUnit::Degrees,
             sensors,
             ignored_columns: Vec::new(),
+            csv: Default::default(),
+            time_offset_s: 0.0,
+            max_gap_s: None,
         }),
         truth: Some(angle_table("truth.csv")),
     }

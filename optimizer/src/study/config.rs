@@ -58,6 +58,9 @@ pub struct StudyConfig {
     /// Let the GA tune p_θ (P₀'s angle variance) too.
     pub tune_p_theta: bool,
     pub statistics: StatisticsConfig,
+    /// A window whose reference (with gaps, SPEC §3) scores less than this fraction of its
+    /// samples for some segment is a problem with the study, not a quietly thin score.
+    pub min_scored_fraction: f64,
 }
 
 impl Default for StudyConfig {
@@ -73,6 +76,7 @@ impl Default for StudyConfig {
             bounds: Bounds::default(),
             tune_p_theta: false,
             statistics: StatisticsConfig::default(),
+            min_scored_fraction: 0.5,
         }
     }
 }
@@ -135,6 +139,9 @@ impl StudyConfig {
             && samples == 0
         {
             push("conventions.initial_angle.samples", "expected at least 1 sample".into());
+        }
+        if !(self.min_scored_fraction > 0.0 && self.min_scored_fraction <= 1.0) {
+            push("min_scored_fraction", format!("expected a fraction in (0, 1], found {}", self.min_scored_fraction));
         }
         for f in &self.statistics.filters {
             if !self.filters.contains(f) {

@@ -162,6 +162,11 @@ impl Study {
                 Err(m) => push(&format!("protocol (trials[{t}] {})", trial.name), m),
             }
         }
+        for (t, (trial, layout)) in trials.iter().zip(&layouts).enumerate() {
+            for m in thinly_scored_windows(trial, layout, config.min_scored_fraction) {
+                push(&format!("min_scored_fraction (trials[{t}] {})", trial.name), m);
+            }
+        }
         if !problems.is_empty() {
             return Err(StudyError::Config(problems));
         }
@@ -414,4 +419,41 @@ impl Study {
         }
         out
     }
+}
+
+/// The windows of `layout` in which some segment's reference (with gaps) covers less than
+/// `min` of the samples, one message each (at most a few, then a count).
+fn thinly_scored_windows(trial: &Trial, layout: &crate::protocol::Layout, min: f64) -> Vec<String> {
+    const LISTED: usize = 5;
+    let mut out = Vec::new();
+    let mut more = 0;
+    let windows = layout
+        .optimisation
+        .iter()
+        .map(|w| ("optimisation", w))
+        .chain(layout.validation.iter().map(|w| ("validation", w)));
+    for (half, w) in windows {
+        for s in &trial.segments {
+            let span = &s.reference_deg[w.start..w.end];
+            let scored = span.iter().filter(|v| !v.is_nan()).count() as f64 / span.len() as f64;
+            if scored < min {
+                if out.len() < LISTED {
+                    out.push(format!(
+                        "the reference of segment {:?} covers {:.1}% of {half} window {} (samples {}–{}), below min_scored_fraction = {min}",
+                        s.name,
+                        100.0 * scored,
+                        w.start_point + 1,
+                        w.start,
+                        w.end
+                    ));
+                } else {
+                    more += 1;
+                }
+            }
+        }
+    }
+    if more > 0 {
+        out.push(format!("and {more} more window(s) and segment(s) below min_scored_fraction = {min}"));
+    }
+    out
 }

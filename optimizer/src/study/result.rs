@@ -65,6 +65,10 @@ pub struct EvaluationRecord {
     pub rmse_deg: f64,
     pub me_deg: f64,
     pub accel_fraction: f64,
+    /// Fraction of the window's samples with a reference (scored); 1 and left out of JSON
+    /// without reference gaps.
+    #[serde(default = "crate::metrics::one", skip_serializing_if = "crate::metrics::is_one")]
+    pub scored_fraction: f64,
 }
 
 /// One baseline on one validation window and segment.
@@ -77,6 +81,10 @@ pub struct BaselineRecord {
     pub segment: String,
     pub rmse_deg: f64,
     pub me_deg: f64,
+    /// Fraction of the window's samples with a reference (scored); 1 and left out of JSON
+    /// without reference gaps.
+    #[serde(default = "crate::metrics::one", skip_serializing_if = "crate::metrics::is_one")]
+    pub scored_fraction: f64,
 }
 
 /// Aggregate over the evaluations of one method × calibration × segment (`segment` is
@@ -91,6 +99,10 @@ pub struct ResultRow {
     pub rmse_deg_sd: f64,
     pub me_deg_mean: f64,
     pub accel_fraction_mean: f64,
+    /// Mean over the evaluations of the fraction of samples scored (1 and left out of JSON
+    /// without reference gaps).
+    #[serde(default = "crate::metrics::one", skip_serializing_if = "crate::metrics::is_one")]
+    pub scored_fraction_mean: f64,
     /// Number of evaluations aggregated (36 per trial for a filter, 6 for a baseline).
     pub n: usize,
 }
@@ -124,6 +136,12 @@ pub struct StudyResult {
 }
 
 /// Mean and sample standard deviation (0 for a single value).
+/// The mean of fractions that are all 1 without reference gaps, kept exactly 1 then (a sum
+/// of ones divided by the count is 1 anyway; this says so).
+fn mean_or_one(v: &[f64]) -> f64 {
+    if v.iter().all(|x| *x == 1.0) { 1.0 } else { v.iter().sum::<f64>() / v.len() as f64 }
+}
+
 pub fn mean_sd(x: &[f64]) -> (f64, f64) {
     let n = x.len() as f64;
     let mean = x.iter().sum::<f64>() / n;
@@ -186,6 +204,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
                     rmse_deg: s.rmse_deg,
                     me_deg: s.me_deg,
                     accel_fraction: s.accel_fraction,
+                    scored_fraction: s.scored_fraction,
                 });
             }
             push_eval((spec.filter.name().to_string(), spec.calibration.clone()), e);
@@ -204,6 +223,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
                         segment: segments[i].clone(),
                         rmse_deg: s.rmse_deg,
                         me_deg: s.me_deg,
+                        scored_fraction: s.scored_fraction,
                     });
                 }
                 push_eval((b.name().to_string(), c.clone()), e);
@@ -216,6 +236,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
             let rmse: Vec<f64> = evals.iter().map(|e| e.segments[i].rmse_deg).collect();
             let me: Vec<f64> = evals.iter().map(|e| e.segments[i].me_deg).collect();
             let acc: Vec<f64> = evals.iter().map(|e| e.segments[i].accel_fraction).collect();
+            let scored: Vec<f64> = evals.iter().map(|e| e.segments[i].scored_fraction).collect();
             let (m, sd) = mean_sd(&rmse);
             results.push(ResultRow {
                 filter: method.clone(),
@@ -225,6 +246,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
                 rmse_deg_sd: sd,
                 me_deg_mean: mean_sd(&me).0,
                 accel_fraction_mean: mean_sd(&acc).0,
+                scored_fraction_mean: mean_or_one(&scored),
                 n: evals.len(),
             });
         }
@@ -232,6 +254,10 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         let me: Vec<f64> =
             evals.iter().map(|e| e.segments.iter().map(|s| s.me_deg).sum::<f64>() / e.segments.len() as f64).collect();
         let acc: Vec<f64> = evals.iter().map(|e| e.accel_fraction).collect();
+        let scored: Vec<f64> = evals
+            .iter()
+            .map(|e| e.segments.iter().map(|s| s.scored_fraction).sum::<f64>() / e.segments.len() as f64)
+            .collect();
         let (m, sd) = mean_sd(&rmse);
         results.push(ResultRow {
             filter: method.clone(),
@@ -241,6 +267,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
             rmse_deg_sd: sd,
             me_deg_mean: mean_sd(&me).0,
             accel_fraction_mean: mean_sd(&acc).0,
+            scored_fraction_mean: mean_or_one(&scored),
             n: evals.len(),
         });
     }

@@ -20,6 +20,14 @@ pub struct Column {
 pub struct Cell {
     pub mean: f64,
     pub sd: f64,
+    /// The mean fraction of samples scored (those with a reference); 1 and left out of JSON
+    /// without reference gaps.
+    #[serde(default = "crate::metrics::one", skip_serializing_if = "crate::metrics::is_one")]
+    pub scored_fraction: f64,
+}
+
+impl Cell {
+    const MISSING: Cell = Cell { mean: f64::NAN, sd: f64::NAN, scored_fraction: 1.0 };
 }
 
 /// One row: a segment, `mean`, or `accel use`.
@@ -65,9 +73,10 @@ impl Table1 {
                 cells: columns
                     .iter()
                     .map(|col| {
-                        find(col, seg).map_or(Cell { mean: f64::NAN, sd: f64::NAN }, |r| Cell {
+                        find(col, seg).map_or(Cell::MISSING, |r| Cell {
                             mean: r.rmse_deg_mean,
                             sd: r.rmse_deg_sd,
+                            scored_fraction: r.scored_fraction_mean,
                         })
                     })
                     .collect(),
@@ -78,9 +87,10 @@ impl Table1 {
             cells: columns
                 .iter()
                 .map(|col| {
-                    find(col, "mean").map_or(Cell { mean: f64::NAN, sd: f64::NAN }, |r| Cell {
+                    find(col, "mean").map_or(Cell::MISSING, |r| Cell {
                         mean: r.accel_fraction_mean,
                         sd: 0.0,
+                        scored_fraction: 1.0,
                     })
                 })
                 .collect(),
@@ -144,6 +154,20 @@ impl Table1 {
                 out.push('\n');
             }
             out.push('\n');
+        }
+        // Reference gaps: say how much of each segment was scored (the same for every column,
+        // since it depends on the reference and the windows only).
+        let partial: Vec<String> = self
+            .rows
+            .iter()
+            .filter_map(|r| r.cells.first().filter(|c| c.scored_fraction < 1.0).map(|c| (r, c)))
+            .map(|(r, c)| format!("{} {:.1}%", r.label, 100.0 * c.scored_fraction))
+            .collect();
+        if !partial.is_empty() {
+            out.push_str(&format!(
+                "Reference gaps: RMSE over the samples with a reference only; scored: {}\n",
+                partial.join(", ")
+            ));
         }
         out
     }

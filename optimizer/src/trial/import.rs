@@ -11,12 +11,15 @@ use std::path::{Component, Path, PathBuf};
 
 use serde_json::Value;
 
+use super::clock::{self, ClockVerdict};
 use super::manifest::{
-    AngleTable, ImuFormat, ImuTable, JointTable, MANIFEST_FILE_NAMES, MANIFEST_FORMAT_VERSION, Manifest, SegmentSpec,
-    TimeUnit, TrialDocument,
+    AngleTable, CsvDialect, ImuFormat, MANIFEST_FILE_NAMES, MANIFEST_FORMAT_VERSION, Manifest, TimeUnit, TrialDocument,
 };
-use super::problems::{InvalidTrial, Problems};
-use super::{JointRecording, NamedCalibration, SagittalMapping, SegmentRecording, Trial};
+use super::problems::{InvalidTrial, Location, Problems, name_list};
+pub use super::tables::document_from_dir;
+use super::tables::{ReadRules, Table, parse_columns, parse_csv};
+use super::{JointRecording, NamedCalibration, Repair, SagittalMapping, SegmentRecording, Trial};
+use super::{dialect, gaps, schema};
 use crate::calibration::CalibrationFile;
 use crate::numeric::CubicSpline;
 use crate::protocol::Protocol;
@@ -91,7 +94,7 @@ impl FileLookup for UploadedFiles<'_> {
             Some(b) => Ok(FileContent::Bytes(std::borrow::Cow::Borrowed(b))),
             None => Err(format!(
                 "no uploaded file is named {name:?} (uploaded: {})",
-                self.files.keys().cloned().collect::<Vec<_>>().join(", ")
+                name_list(&self.files.keys().cloned().collect::<Vec<_>>(), 20)
             )),
         }
     }
@@ -169,126 +172,215 @@ pub fn import_with(
             return Err(InvalidTrial { problems: problems.into_vec() });
         }
     };
-    let trial = Importer { mf: manifest_file, m: &manifest, files, problems: &mut problems, tables: BTreeMap::new() }
-        .run(options);
+    let trial = Importer {
+        mf: manifest_file,
+        m: &manifest,
+        files,
+        problems: &mut problems,
+        tables: BTreeMap::new(),
+        repairs: Vec::new(),
+    }
+    .run(options);
     match trial {
         Some(t) if problems.is_empty() => Ok(t),
         _ => Err(InvalidTrial { problems: problems.into_vec() }),
     }
 }
 
-/// Deserialize the manifest section by section so that problems in different sections are
-/// all reported, each with its field path.
+/// Parse the manifest, reporting every schema problem at once (see [`super::schema`]), then
+/// the values a manifest may hold but that this trial would ignore.
 fn parse_manifest(file: &str, value: Value, problems: &mut Problems) -> Option<Manifest> {
-    let Value::Object(map) = value else {
+    let Value::Object(mut map) = value else {
         problems.file(file, "expected a table of fields at the top level");
         return None;
     };
-    const KNOWN: [&str; 10] = [
-        "format_version",
-        "name",
-        "metadata",
-        "imu",
-        "segments",
-        "reference",
-        "joints",
-        "truth",
-        "calibrations",
-        "$schema",
-    ];
-    for key in map.keys() {
-        if !KNOWN.contains(&key.as_str()) {
-            problems.field(file, key, format!("unknown field; expected one of {}", KNOWN[..9].join(", ")));
+    // An editor's schema reference is allowed and means nothing to import.
+    map.remove("$schema");
+    match map.get("format_version") {
+        Some(v) if v.as_u64() != Some(u64::from(MANIFEST_FORMAT_VERSION)) => {
+            problems.field(file, "format_version", format!("expected {MANIFEST_FORMAT_VERSION}, found {v}"));
+            map.insert("format_version".into(), Value::from(MANIFEST_FORMAT_VERSION));
         }
-    }
-    if let Some(v) = map.get("format_version")
-        && v.as_u64() != Some(u64::from(MANIFEST_FORMAT_VERSION))
-    {
-        problems.field(file, "format_version", format!("expected {MANIFEST_FORMAT_VERSION}, found {v}"));
-    }
-    // Deserialize each section on its own, so that one bad section does not hide the others.
-    fn section<T: serde::de::DeserializeOwned>(
-        file: &str,
-        path: &str,
-        v: Option<&Value>,
-        required: bool,
-        problems: &mut Problems,
-    ) -> Option<T> {
-        match v {
-            None if required => {
-                problems.field(file, path, "missing required field");
-                None
-            }
-            None => None,
-            Some(v) => match serde_path_to_error::deserialize::<_, T>(v.clone()) {
-                Ok(t) => Some(t),
-                Err(e) => {
-                    let inner = e.path().to_string();
-                    let field = if inner == "." { path.to_string() } else { format!("{path}.{inner}") };
-                    problems.field(file, &field, e.inner().to_string());
-                    None
-                }
-            },
-        }
-    }
-    let name: Option<String> = section(file, "name", map.get("name"), true, problems);
-    let metadata = section(file, "metadata", map.get("metadata"), false, problems).unwrap_or_default();
-    let imu: Option<ImuTable> = section(file, "imu", map.get("imu"), true, problems);
-    let segments: Option<Vec<SegmentSpec>> = match map.get("segments") {
-        Some(Value::Array(items)) => {
-            let parsed: Vec<Option<SegmentSpec>> = items
-                .iter()
-                .enumerate()
-                .map(|(i, v)| section(file, &format!("segments[{i}]"), Some(v), true, problems))
-                .collect();
-            parsed.into_iter().collect()
-        }
-        Some(_) => {
-            problems.field(file, "segments", "expected a list of segments");
-            None
-        }
+        Some(_) => {}
         None => {
-            problems.field(file, "segments", "missing required field");
-            None
+            problems.field(
+                file,
+                "format_version",
+                format!("missing required field (expected {MANIFEST_FORMAT_VERSION})"),
+            );
+            map.insert("format_version".into(), Value::from(MANIFEST_FORMAT_VERSION));
         }
-    };
-    let reference: Option<AngleTable> = section(file, "reference", map.get("reference"), true, problems);
-    let joints: Option<JointTable> = section(file, "joints", map.get("joints"), false, problems);
-    let truth: Option<AngleTable> = section(file, "truth", map.get("truth"), false, problems);
-    let calibrations: Vec<String> =
-        section(file, "calibrations", map.get("calibrations"), false, problems).unwrap_or_default();
-    let format_version = map.get("format_version").and_then(Value::as_u64);
-    if format_version.is_none() {
-        problems.field(file, "format_version", format!("missing required field (expected {MANIFEST_FORMAT_VERSION})"));
     }
-    let (name, imu, segments, reference) = (name?, imu?, segments?, reference?);
-    if map.get("joints").is_some() && joints.is_none() || map.get("truth").is_some() && truth.is_none() {
-        return None;
+    // A well-formed manifest goes on to be checked with its data even when it holds values
+    // that would be ignored (they are problems, but do not hide the others).
+    let manifest: Option<Manifest> = schema::deserialize_reporting_all(file, "", Value::Object(map), problems);
+    if let Some(m) = &manifest {
+        report_ignored_values(file, m, problems);
     }
-    Some(Manifest {
-        format_version: format_version? as u32,
-        name,
-        metadata,
-        imu,
-        segments,
-        reference,
-        joints,
-        truth,
-        calibrations,
-    })
+    manifest
 }
 
-/// A parsed table: numeric columns (NaN where a cell was bad, already reported).
-struct Table {
-    /// Header order.
-    headers: Vec<String>,
-    columns: BTreeMap<String, Vec<f64>>,
-    /// Columns with at least one bad cell: derived checks (monotonic time …) skip them.
-    bad: BTreeSet<String>,
-    /// Columns some part of the manifest uses.
-    used: BTreeSet<String>,
-    /// Columns the manifest declares as deliberately unused.
-    ignored: BTreeSet<String>,
+/// Values that are well-formed but would have no effect on this trial: a user who wrote
+/// them meant something import would not do.
+fn report_ignored_values(file: &str, m: &Manifest, problems: &mut Problems) {
+    if m.imu.format == ImuFormat::Raw {
+        for (key, set) in [("acc_unit", m.imu.acc_unit.is_some()), ("gyr_unit", m.imu.gyr_unit.is_some())] {
+            if set {
+                problems.field(
+                    file,
+                    &format!("imu.{key}"),
+                    "the IMU data are raw counts (imu.format = \"raw\"), which the calibrations convert; a unit of physical data would be ignored — leave it out",
+                );
+            }
+        }
+    }
+    if m.imu.format == ImuFormat::Physical {
+        for (i, s) in m.segments.iter().enumerate() {
+            if s.temperature_column.is_some() {
+                problems.field(
+                    file,
+                    &format!("segments[{i}].temperature_column"),
+                    "the IMU data are physical (imu.format = \"physical\"): no calibration uses a temperature, so it would be ignored — leave it out or list the column under imu.ignored_columns",
+                );
+            }
+        }
+    }
+    if m.truth.as_ref().is_some_and(|t| t.allow_gaps) {
+        problems.field(
+            file,
+            "truth.allow_gaps",
+            "only the reference may have gaps (they are not scored); the truth must be complete",
+        );
+    }
+    let mut dialects: Vec<(&str, &CsvDialect)> = vec![("imu.csv", &m.imu.csv), ("reference.csv", &m.reference.csv)];
+    dialects.extend(m.joints.iter().map(|j| ("joints.csv", &j.csv)));
+    dialects.extend(m.truth.iter().map(|t| ("truth.csv", &t.csv)));
+    for (field, d) in dialects {
+        dialect::check_dialect(file, field, d, problems);
+    }
+    let mut offsets = vec![("imu", m.imu.time_offset_s), ("reference", m.reference.time_offset_s)];
+    offsets.extend(m.joints.iter().map(|j| ("joints", j.time_offset_s)));
+    offsets.extend(m.truth.iter().map(|t| ("truth", t.time_offset_s)));
+    for (section, offset) in offsets {
+        if !offset.is_finite() || offset.abs() > 1e6 {
+            problems.field(
+                file,
+                &format!("{section}.time_offset_s"),
+                format!("expected seconds within ±1e6, found {offset}"),
+            );
+        }
+    }
+    if let Some(r) = &m.imu.clock_repair
+        && !(0.0..0.5).contains(&r.max_jitter_fraction)
+    {
+        problems.field(
+            file,
+            "imu.clock_repair.max_jitter_fraction",
+            format!("expected a fraction of the sample period in [0, 0.5), found {}", r.max_jitter_fraction),
+        );
+    }
+    if let Some(g) = m.joints.as_ref().and_then(|j| j.max_gap_s)
+        && !(g.is_finite() && g >= 0.0)
+    {
+        problems.field(file, "joints.max_gap_s", format!("expected a non-negative number of seconds, found {g}"));
+    }
+}
+
+/// How a stream's empty or NaN cells are treated.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum GapRule {
+    /// They are problems.
+    Refuse,
+    /// They stay gaps (NaN) on the IMU clock and are not scored (the reference).
+    NotScored,
+    /// Gaps up to this many seconds are interpolated (joint sensors).
+    Interpolate { max_gap_s: f64 },
+}
+
+/// One table as one section of the manifest uses it.
+struct StreamUse<'m> {
+    /// The manifest section: `imu`, `reference`, `joints` or `truth`.
+    section: &'static str,
+    file: &'m str,
+    time_column: &'m str,
+    time_unit: TimeUnit,
+    time_offset_s: f64,
+    /// The data columns (not the time column).
+    columns: Vec<String>,
+    ignored: &'m [String],
+    dialect: &'m CsvDialect,
+    gaps: GapRule,
+    /// Factor to the trial's units (degrees for angle streams; 1 for the IMU).
+    scale: f64,
+}
+
+impl StreamUse<'_> {
+    /// The hint appended to a refused gap cell: the manifest key that would accept it.
+    fn gap_hint(&self) -> Option<&'static str> {
+        match (self.section, self.gaps) {
+            ("reference", GapRule::Refuse) => {
+                Some("an occlusion gap? set reference.allow_gaps = true to leave it unscored")
+            }
+            ("joints", GapRule::Refuse) => Some("a sensor gap? set joints.max_gap_s to interpolate short ones"),
+            _ => None,
+        }
+    }
+}
+
+/// Every table the manifest uses, the IMU first.
+fn stream_uses(m: &Manifest) -> Vec<StreamUse<'_>> {
+    let mut imu_cols = Vec::new();
+    for s in &m.segments {
+        imu_cols.extend(s.acc_columns.iter().cloned());
+        imu_cols.extend(s.gyr_columns.iter().cloned());
+        imu_cols.extend(s.temperature_column.iter().cloned());
+    }
+    fn angles<'m>(section: &'static str, t: &'m AngleTable, gaps: GapRule) -> StreamUse<'m> {
+        StreamUse {
+            section,
+            file: &t.file,
+            time_column: &t.time_column,
+            time_unit: t.time_unit,
+            time_offset_s: t.time_offset_s,
+            columns: t.columns.values().cloned().collect(),
+            ignored: &t.ignored_columns,
+            dialect: &t.csv,
+            gaps,
+            scale: t.angle_unit.to_degrees(),
+        }
+    }
+    let mut out = vec![StreamUse {
+        section: "imu",
+        file: &m.imu.file,
+        time_column: &m.imu.time_column,
+        time_unit: m.imu.time_unit,
+        time_offset_s: m.imu.time_offset_s,
+        columns: imu_cols,
+        ignored: &m.imu.ignored_columns,
+        dialect: &m.imu.csv,
+        gaps: GapRule::Refuse,
+        scale: 1.0,
+    }];
+    let reference_gaps = if m.reference.allow_gaps { GapRule::NotScored } else { GapRule::Refuse };
+    out.push(angles("reference", &m.reference, reference_gaps));
+    if let Some(t) = &m.truth {
+        out.push(angles("truth", t, GapRule::Refuse));
+    }
+    if let Some(j) = &m.joints {
+        out.push(StreamUse {
+            section: "joints",
+            file: &j.file,
+            time_column: &j.time_column,
+            time_unit: j.time_unit,
+            time_offset_s: j.time_offset_s,
+            columns: j.sensors.iter().map(|s| s.column.clone()).collect(),
+            ignored: &j.ignored_columns,
+            dialect: &j.csv,
+            gaps: j.max_gap_s.map_or(GapRule::Refuse, |max_gap_s| GapRule::Interpolate { max_gap_s }),
+            scale: j.angle_unit.to_degrees(),
+        });
+    }
+    out
 }
 
 struct Importer<'a> {
@@ -297,10 +389,18 @@ struct Importer<'a> {
     files: &'a dyn FileLookup,
     problems: &'a mut Problems,
     tables: BTreeMap<String, Option<Table>>,
+    repairs: Vec<Repair>,
 }
 
 /// A resampled stream (reference, truth, joints): column → values on the IMU clock.
 type Resampled = BTreeMap<String, Vec<f64>>;
+
+/// The streams on the IMU clock, by manifest section.
+struct OnImuClock {
+    reference: Option<Resampled>,
+    truth: Option<Option<Resampled>>,
+    joints: Option<Option<Resampled>>,
+}
 
 fn valid_name(s: &str) -> bool {
     !s.is_empty()
@@ -312,10 +412,42 @@ fn file_stem(path: &str) -> String {
     Path::new(path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| path.to_string())
 }
 
+/// `rows` as a short list for a message: `12, 13 and 4 more`.
+fn row_list(rows: &[usize]) -> String {
+    let shown: Vec<String> = rows.iter().take(5).map(usize::to_string).collect();
+    let more = rows.len().saturating_sub(5);
+    if more > 0 { format!("{} and {more} more", shown.join(", ")) } else { shown.join(", ") }
+}
+
 impl Importer<'_> {
+    /// The steps of import, in order; each reports its own problems and later steps skip
+    /// what an earlier one found broken.
     fn run(mut self, options: &ImportOptions) -> Option<Trial> {
         let m = self.m;
-        let mf = self.mf;
+        let (segment_names, joint_links) = self.check_manifest();
+        let streams = stream_uses(m);
+        self.load_tables(&streams);
+        let imu_time = self.imu_clock(&streams[0]);
+        let on_clock = imu_time.as_ref().map(|t| self.resample_streams(&streams[1..], t));
+        let calibrations = self.load_calibrations(&segment_names);
+
+        if let (Some(t), Some(p)) = (&imu_time, &options.protocol) {
+            if !self.problems.is_empty() {
+                // The length check is only meaningful on a clock already known to be sound.
+            } else if let Err(msg) = p.layout(t.len(), m.imu.sample_rate_hz) {
+                self.problems.file(&m.imu.file, msg);
+            }
+        }
+        if !self.problems.is_empty() {
+            return None;
+        }
+        self.assemble(imu_time?, on_clock?, joint_links, calibrations)
+    }
+
+    /// The manifest's own consistency: names, rate, segments, the tables' segment keys and
+    /// the joints' links (returned as segment indices).
+    fn check_manifest(&mut self) -> (Vec<String>, Vec<(usize, usize)>) {
+        let (m, mf) = (self.m, self.mf);
         if m.name.trim().is_empty() {
             self.problems.field(mf, "name", "expected a non-empty name");
         }
@@ -332,122 +464,171 @@ impl Importer<'_> {
             self.check_angle_table_keys("truth", t, &segment_names);
         }
         let joint_links = self.check_joints(&segment_names);
+        (segment_names, joint_links)
+    }
 
-        // Register the columns each part uses, then load and check the tables.
-        let mut uses: Vec<(String, String, Vec<String>, Vec<String>)> = Vec::new(); // file, time col, columns, ignored
-        let mut imu_cols = Vec::new();
-        for s in &m.segments {
-            imu_cols.extend(s.acc_columns.iter().cloned());
-            imu_cols.extend(s.gyr_columns.iter().cloned());
-            imu_cols.extend(s.temperature_column.iter().cloned());
-        }
-        uses.push((m.imu.file.clone(), m.imu.time_column.clone(), imu_cols, m.imu.ignored_columns.clone()));
-        uses.push((
-            m.reference.file.clone(),
-            m.reference.time_column.clone(),
-            m.reference.columns.values().cloned().collect(),
-            m.reference.ignored_columns.clone(),
-        ));
-        if let Some(t) = &m.truth {
-            uses.push((
-                t.file.clone(),
-                t.time_column.clone(),
-                t.columns.values().cloned().collect(),
-                t.ignored_columns.clone(),
-            ));
-        }
-        if let Some(j) = &m.joints {
-            uses.push((
-                j.file.clone(),
-                j.time_column.clone(),
-                j.sensors.iter().map(|s| s.column.clone()).collect(),
-                j.ignored_columns.clone(),
-            ));
-        }
-        for (file, time, cols, ignored) in &uses {
-            self.load_table(file);
-            if let Some(Some(t)) = self.tables.get_mut(file) {
-                t.used.insert(time.clone());
-                t.used.extend(cols.iter().cloned());
-                t.ignored.extend(ignored.iter().cloned());
+    /// Load every table once (in the dialect its first user names), record which columns
+    /// each part uses or ignores, and report missing, extra and needlessly ignored columns.
+    fn load_tables(&mut self, streams: &[StreamUse]) {
+        for (i, s) in streams.iter().enumerate() {
+            if let Some(first) = streams[..i].iter().find(|o| o.file == s.file)
+                && first.dialect != s.dialect
+            {
+                self.problems.field(
+                    self.mf,
+                    &format!("{}.csv", s.section),
+                    format!(
+                        "{} is also read by {} with another csv dialect; give both the same",
+                        s.file, first.section
+                    ),
+                );
+            }
+            let sharing: Vec<&StreamUse> = streams.iter().filter(|o| o.file == s.file).collect();
+            let gap_columns: BTreeSet<String> =
+                sharing.iter().filter(|o| o.gaps != GapRule::Refuse).flat_map(|o| o.columns.iter().cloned()).collect();
+            let rules = ReadRules {
+                dialect: sharing[0].dialect,
+                gap_columns,
+                gap_hint: sharing.iter().find_map(|o| o.gap_hint()),
+            };
+            self.load_table(s.file, &rules);
+            if let Some(Some(t)) = self.tables.get_mut(s.file) {
+                t.used.insert(s.time_column.to_string());
+                t.used.extend(s.columns.iter().cloned());
+                t.ignored.extend(s.ignored.iter().cloned());
             }
         }
-        for (file, time, cols, _) in &uses {
-            self.require_columns(file, std::iter::once(time).chain(cols.iter()));
+        for s in streams {
+            self.require_columns(s.file, std::iter::once(&s.time_column.to_string()).chain(s.columns.iter()));
+            self.check_ignored_columns(s);
         }
         self.report_extra_columns();
+    }
 
-        // The IMU clock.
-        let imu_time = self.time_column(&m.imu.file, &m.imu.time_column, m.imu.time_unit);
-        if let Some(t) = &imu_time {
-            self.check_imu_clock(t);
-        }
-        // Other streams, resampled to the IMU clock.
-        let reference = imu_time.as_ref().and_then(|t| {
-            self.resample(
-                &m.reference.file,
-                &m.reference.time_column,
-                m.reference.time_unit,
-                &m.reference.columns.values().cloned().collect::<Vec<_>>(),
-                t,
-                m.reference.angle_unit.to_degrees(),
-            )
-        });
-        let truth = match (&m.truth, &imu_time) {
-            (Some(tt), Some(t)) => self
-                .resample(
-                    &tt.file,
-                    &tt.time_column,
-                    tt.time_unit,
-                    &tt.columns.values().cloned().collect::<Vec<_>>(),
-                    t,
-                    tt.angle_unit.to_degrees(),
-                )
-                .map(Some),
-            (Some(_), None) => None,
-            (None, _) => Some(None),
-        };
-        let joints = match (&m.joints, &imu_time) {
-            (Some(j), Some(t)) => self
-                .resample(
-                    &j.file,
-                    &j.time_column,
-                    j.time_unit,
-                    &j.sensors.iter().map(|s| s.column.clone()).collect::<Vec<_>>(),
-                    t,
-                    j.angle_unit.to_degrees(),
-                )
-                .map(Some),
-            (Some(_), None) => None,
-            (None, _) => Some(None),
-        };
-
-        let calibrations = self.load_calibrations(&segment_names);
-
-        if let (Some(t), Some(p)) = (&imu_time, &options.protocol) {
-            if !self.problems.is_empty() {
-                // The length check is only meaningful on a clock already known to be sound.
-            } else if let Err(msg) = p.layout(t.len(), m.imu.sample_rate_hz) {
-                self.problems.file(&m.imu.file, msg);
+    /// An `ignored_columns` entry the file lacks, or one the manifest uses after all.
+    fn check_ignored_columns(&mut self, s: &StreamUse) {
+        let Some(Some(t)) = self.tables.get(s.file) else { return };
+        for (i, c) in s.ignored.iter().enumerate() {
+            let field = format!("{}.ignored_columns[{i}]", s.section);
+            if !t.columns.contains_key(c) {
+                self.problems.field(
+                    self.mf,
+                    &field,
+                    format!("{} has no column {c:?} to ignore (the file has: {})", s.file, name_list(&t.headers, 20)),
+                );
+            } else if t.used.contains(c) {
+                self.problems.field(
+                    self.mf,
+                    &field,
+                    format!("column {c:?} is listed as ignored but the manifest uses it"),
+                );
             }
         }
-        if !self.problems.is_empty() {
+    }
+
+    /// The IMU time stamps in seconds (with the stream's offset), checked against the
+    /// nominal rate and repaired onto it when the manifest allows and the fault is small.
+    fn imu_clock(&mut self, imu: &StreamUse) -> Option<Vec<f64>> {
+        let m = self.m;
+        let t = self.time_column(imu)?;
+        let fs = m.imu.sample_rate_hz;
+        if !(fs.is_finite() && fs > 0.0) {
             return None;
         }
+        self.check_implied_rate(&t);
+        let rows = self.tables.get(imu.file)?.as_ref()?.rows.clone();
+        match clock::check_clock(&t, fs, m.imu.clock_repair.as_ref()) {
+            ClockVerdict::AsRecorded => Some(t),
+            ClockVerdict::Faults(faults) => {
+                for (k, msg) in faults {
+                    self.problems.cell(imu.file, imu.time_column, rows[k], msg);
+                }
+                None
+            }
+            ClockVerdict::Repair { grid, summary } => {
+                let table = self.tables.get_mut(imu.file)?.as_mut()?;
+                if imu.columns.iter().any(|c| table.bad.contains(c)) {
+                    return None; // bad cells already reported; nothing sound to resample
+                }
+                // The end ticks may lie up to the jitter limit (< T/2) outside the stamps: the
+                // spline's end pieces extend there, where clamping would shift the value.
+                for c in &imu.columns {
+                    if let Some(y) = table.columns.get_mut(c) {
+                        *y = CubicSpline::new(&t, y).eval_sorted(&grid);
+                    }
+                }
+                self.repairs.push(Repair {
+                    location: Location {
+                        file: imu.file.to_string(),
+                        column: Some(imu.time_column.to_string()),
+                        ..Default::default()
+                    },
+                    message: summary,
+                });
+                Some(grid)
+            }
+        }
+    }
 
-        // Everything checked: assemble.
-        let imu_time = imu_time?;
+    /// The sample rate the time steps imply must be the nominal one: the median step, or
+    /// with a clock repair (where jitter makes consecutive steps alternate) the mean one.
+    fn check_implied_rate(&mut self, t: &[f64]) {
+        let m = self.m;
+        let fs = m.imu.sample_rate_hz;
+        let step = if m.imu.clock_repair.is_some() {
+            (t[t.len() - 1] - t[0]) / (t.len() - 1) as f64
+        } else {
+            let mut dts: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+            dts.sort_by(f64::total_cmp);
+            dts[dts.len() / 2]
+        };
+        let implied = 1.0 / step;
+        if (implied - fs).abs() > 0.005 * fs {
+            self.problems.field(
+                self.mf,
+                "imu.sample_rate_hz",
+                format!("the sample rate is {fs} Hz but the time stamps of {} imply {implied:.3} Hz", m.imu.file),
+            );
+        }
+    }
+
+    /// Every stream but the IMU, on the IMU clock.
+    fn resample_streams(&mut self, streams: &[StreamUse], imu_time: &[f64]) -> OnImuClock {
+        let mut out = OnImuClock { reference: None, truth: Some(None), joints: Some(None) };
+        for s in streams {
+            let values = self.resample(s, imu_time);
+            match s.section {
+                "reference" => out.reference = values,
+                "truth" => out.truth = values.map(Some),
+                "joints" => out.joints = values.map(Some),
+                other => unreachable!("no stream section {other}"),
+            }
+        }
+        out
+    }
+
+    fn assemble(
+        &mut self,
+        imu_time: Vec<f64>,
+        on_clock: OnImuClock,
+        joint_links: Vec<(usize, usize)>,
+        calibrations: Vec<NamedCalibration>,
+    ) -> Option<Trial> {
+        let m = self.m;
+        let OnImuClock { reference, truth, joints } = on_clock;
         let (reference, truth, joints) = (reference?, truth?, joints?);
         let imu = self.tables.get(&m.imu.file)?.as_ref()?;
+        let (acc_scale, gyr_scale) = match m.imu.format {
+            ImuFormat::Raw => (1.0, 1.0),
+            ImuFormat::Physical => {
+                (m.imu.acc_unit.unwrap_or_default().to_si(), m.imu.gyr_unit.unwrap_or_default().to_deg_per_s())
+            }
+        };
         let segments = m
             .segments
             .iter()
             .map(|s| {
                 let col = |c: &String| imu.columns[c].clone();
-                let (acc_scale, gyr_scale) = match m.imu.format {
-                    ImuFormat::Raw => (1.0, 1.0),
-                    ImuFormat::Physical => (m.imu.acc_unit.to_si(), m.imu.gyr_unit.to_deg_per_s()),
-                };
                 let scaled = |c: &String, k: f64| col(c).into_iter().map(|x| x * k).collect::<Vec<f64>>();
                 SegmentRecording {
                     name: s.name.clone(),
@@ -489,6 +670,7 @@ impl Importer<'_> {
             segments,
             joints,
             calibrations,
+            repairs: std::mem::take(&mut self.repairs),
         })
     }
 
@@ -516,9 +698,6 @@ impl Importer<'_> {
                     &format!("{f}.accel_sin_axis"),
                     format!("must be a different axis from accel_cos_axis ({})", s.accel_cos_axis),
                 );
-            }
-            if m.imu.format == ImuFormat::Raw && s.temperature_column.is_none() {
-                // Not a problem by itself: calibrations without temperature terms need none.
             }
         }
         m.segments.iter().map(|s| s.name.clone()).collect()
@@ -597,7 +776,7 @@ impl Importer<'_> {
         links
     }
 
-    fn load_table(&mut self, file: &str) {
+    fn load_table(&mut self, file: &str, rules: &ReadRules) {
         if self.tables.contains_key(file) {
             return;
         }
@@ -606,8 +785,8 @@ impl Importer<'_> {
                 self.problems.file(file, msg);
                 None
             }
-            Ok(FileContent::Bytes(bytes)) => parse_csv(file, &bytes, self.problems),
-            Ok(FileContent::Columns(cols)) => parse_columns(file, cols, self.problems),
+            Ok(FileContent::Bytes(bytes)) => parse_csv(file, &bytes, rules, self.problems),
+            Ok(FileContent::Columns(cols)) => parse_columns(file, cols, rules, self.problems),
             Ok(FileContent::Json(_)) => {
                 self.problems.file(file, "expected a table, found a calibration");
                 None
@@ -624,96 +803,74 @@ impl Importer<'_> {
         let mut reported = BTreeSet::new();
         for c in missing {
             if reported.insert(c.clone()) {
-                self.problems.column(file, c, format!("missing column (the file has: {})", t.headers.join(", ")));
+                self.problems.column(file, c, format!("missing column (the file has: {})", name_list(&t.headers, 20)));
             }
         }
     }
 
+    /// Columns no part of the manifest uses: one problem each, or one for all of a file's
+    /// when there are many (a wide export should not give a problem per column).
     fn report_extra_columns(&mut self) {
+        const EACH_UP_TO: usize = 5;
         for (file, t) in &self.tables {
             let Some(t) = t else { continue };
-            for h in &t.headers {
-                if !t.used.contains(h) && !t.ignored.contains(h) {
-                    self.problems.column(
-                        file,
-                        h,
-                        "extra column: the manifest does not use it (map it, or list it under ignored_columns)",
-                    );
-                }
+            let extra: Vec<String> =
+                t.headers.iter().filter(|h| !t.used.contains(*h) && !t.ignored.contains(*h)).cloned().collect();
+            if extra.len() > EACH_UP_TO {
+                self.problems.file(
+                    file,
+                    format!(
+                        "{} extra columns: the manifest does not use them (map them, or list them under ignored_columns): {}",
+                        extra.len(),
+                        name_list(&extra, EACH_UP_TO)
+                    ),
+                );
+                continue;
+            }
+            for h in extra {
+                self.problems.column(
+                    file,
+                    &h,
+                    "extra column: the manifest does not use it (map it, or list it under ignored_columns)",
+                );
             }
         }
     }
 
-    /// A table's time column in seconds, if present and free of bad cells.
-    fn time_column(&mut self, file: &str, column: &str, unit: TimeUnit) -> Option<Vec<f64>> {
-        let t = self.tables.get(file)?.as_ref()?;
-        if t.bad.contains(column) {
+    /// A stream's time column in seconds (unit and offset applied), if present and free of
+    /// bad cells, strictly increasing and at least four samples long.
+    fn time_column(&mut self, s: &StreamUse) -> Option<Vec<f64>> {
+        let t = self.tables.get(s.file)?.as_ref()?;
+        if t.bad.contains(s.time_column) {
             return None;
         }
-        let raw = t.columns.get(column)?;
-        let secs: Vec<f64> = raw.iter().map(|x| x * unit.to_seconds()).collect();
+        let raw = t.columns.get(s.time_column)?;
+        let secs: Vec<f64> = raw.iter().map(|x| x * s.time_unit.to_seconds() + s.time_offset_s).collect();
         let mut ok = true;
         for k in 1..secs.len() {
             if !(secs[k] > secs[k - 1]) {
                 self.problems.cell(
-                    file,
-                    column,
-                    k + 2,
+                    s.file,
+                    s.time_column,
+                    t.rows[k],
                     format!("time must increase strictly; {} follows {}", raw[k], raw[k - 1]),
                 );
                 ok = false;
             }
         }
         if secs.len() < 4 {
-            self.problems.file(file, format!("expected at least 4 rows of data, found {}", secs.len()));
+            self.problems.file(s.file, format!("expected at least 4 rows of data, found {}", secs.len()));
             ok = false;
         }
         ok.then_some(secs)
     }
 
-    fn check_imu_clock(&mut self, t: &[f64]) {
-        let m = self.m;
-        let fs = m.imu.sample_rate_hz;
-        if !(fs.is_finite() && fs > 0.0) || t.len() < 2 {
-            return;
-        }
-        let mut dts: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
-        let nominal = 1.0 / fs;
-        for (k, dt) in dts.iter().enumerate() {
-            if (dt - nominal).abs() > 0.25 * nominal {
-                self.problems.cell(
-                    &m.imu.file,
-                    &m.imu.time_column,
-                    k + 3,
-                    format!("irregular time step: expected {nominal:.6} s (imu.sample_rate_hz = {fs}) within 25%, found a step of {dt:.6} s"),
-                );
-            }
-        }
-        dts.sort_by(f64::total_cmp);
-        let median = dts[dts.len() / 2];
-        let implied = 1.0 / median;
-        if (implied - fs).abs() > 0.005 * fs {
-            self.problems.field(
-                self.mf,
-                "imu.sample_rate_hz",
-                format!("the sample rate is {fs} Hz but the time stamps of {} imply {implied:.3} Hz", m.imu.file),
-            );
-        }
-    }
-
-    /// Resample `columns` of `file` to the IMU times `target`, scaled by `scale`.
-    fn resample(
-        &mut self,
-        file: &str,
-        time_col: &str,
-        unit: TimeUnit,
-        columns: &[String],
-        target: &[f64],
-        scale: f64,
-    ) -> Option<Resampled> {
-        let own_time = self.time_column(file, time_col, unit)?;
-        let t = self.tables.get(file)?.as_ref()?;
-        if columns.iter().any(|c| t.bad.contains(c) || !t.columns.contains_key(c)) {
+    /// Resample a stream's columns to the IMU times `target`, scaled to the trial's units;
+    /// its gaps are kept (reference), interpolated (short joint gaps) or reported.
+    fn resample(&mut self, s: &StreamUse, target: &[f64]) -> Option<Resampled> {
+        let own_time = self.time_column(s)?;
+        let t = self.tables.get(s.file)?.as_ref()?;
+        if s.columns.iter().any(|c| t.bad.contains(c) || !t.columns.contains_key(c)) {
             return None;
         }
         // Allow half an IMU sample of clock offset at either end; beyond it, refuse to extrapolate.
@@ -722,27 +879,117 @@ impl Importer<'_> {
         let (need_first, need_last) = (target[0], target[target.len() - 1]);
         if first > need_first + tol || last < need_last - tol {
             self.problems.column(
-                file,
-                time_col,
+                s.file,
+                s.time_column,
                 format!(
-                    "the stream covers {first:.3}–{last:.3} s but the IMU data span {need_first:.3}–{need_last:.3} s; every stream must cover the IMU time span"
+                    "the stream covers {first:.3}–{last:.3} s but the IMU data span {need_first:.3}–{need_last:.3} s; every stream must cover the IMU time span{}",
+                    if s.time_offset_s != 0.0 { format!(" (after {}.time_offset_s = {})", s.section, s.time_offset_s) } else { String::new() }
                 ),
             );
             return None;
         }
         let same_clock = own_time.len() == target.len() && own_time.iter().zip(target).all(|(a, b)| a == b);
+        let rows = t.rows.clone();
         let mut out = BTreeMap::new();
-        for c in columns {
-            let y = &t.columns[c];
-            let values = if same_clock {
+        let mut ok = true;
+        for c in &s.columns {
+            let y = self.tables[s.file].as_ref()?.columns[c].clone();
+            let y = &y;
+            let runs = gaps::gap_runs(y);
+            if !runs.is_empty() && !self.check_gaps(s, c, y, &runs, &own_time, &rows) {
+                ok = false;
+                continue;
+            }
+            let keep_gaps = s.gaps == GapRule::NotScored;
+            let values = if same_clock && (runs.is_empty() || keep_gaps) {
                 y.clone()
+            } else if same_clock {
+                // Only the gap samples change: every recorded sample stays exactly as it was.
+                let filled = gaps::resample(&own_time, y, &own_time, false);
+                y.iter().zip(filled).map(|(v, f)| if v.is_nan() { f } else { *v }).collect()
             } else {
-                let clamped: Vec<f64> = target.iter().map(|&x| x.clamp(first, last)).collect();
-                CubicSpline::new(&own_time, y).eval_sorted(&clamped)
+                gaps::resample(&own_time, y, target, keep_gaps)
             };
-            out.insert(c.clone(), values.into_iter().map(|v| v * scale).collect());
+            if keep_gaps && !runs.is_empty() {
+                let unscored = values.iter().filter(|v| v.is_nan()).count();
+                self.repairs.push(Repair {
+                    location: Location { file: s.file.to_string(), column: Some(c.clone()), ..Default::default() },
+                    message: format!(
+                        "{} empty or NaN cell(s) in {} gap(s) (rows {}): {unscored} of {} IMU samples ({:.1}%) have no reference and are not scored",
+                        runs.iter().map(|(a, b)| b - a + 1).sum::<usize>(),
+                        runs.len(),
+                        row_list(&runs.iter().map(|(a, _)| rows[*a]).collect::<Vec<_>>()),
+                        values.len(),
+                        100.0 * unscored as f64 / values.len() as f64,
+                    ),
+                });
+            }
+            out.insert(c.clone(), values.into_iter().map(|v| v * s.scale).collect());
         }
-        Some(out)
+        ok.then_some(out)
+    }
+
+    /// Whether a column's gaps are acceptable under its stream's rule (reporting those that
+    /// are not, and recording the interpolations that will be made).
+    fn check_gaps(
+        &mut self,
+        s: &StreamUse,
+        column: &str,
+        y: &[f64],
+        runs: &[(usize, usize)],
+        own_time: &[f64],
+        rows: &[usize],
+    ) -> bool {
+        let finite = y.iter().filter(|v| !v.is_nan()).count();
+        if finite < 2 {
+            self.problems.column(
+                s.file,
+                column,
+                format!("expected at least 2 values, found {finite} (the rest are gaps)"),
+            );
+            return false;
+        }
+        let GapRule::Interpolate { max_gap_s } = s.gaps else {
+            return true; // NotScored: any gap is fine; Refuse: the cells were already reported
+        };
+        let mut ok = true;
+        let mut filled = Vec::new();
+        for &(a, b) in runs {
+            let at = format!("rows {}–{}", rows[a], rows[b]);
+            if a == 0 || b == y.len() - 1 {
+                self.problems.column(
+                    s.file,
+                    column,
+                    format!(
+                        "a gap at the {} of the stream ({at}) cannot be interpolated; trim the trial or fill it",
+                        if a == 0 { "start" } else { "end" }
+                    ),
+                );
+                ok = false;
+                continue;
+            }
+            let span = own_time[b + 1] - own_time[a - 1];
+            if span > max_gap_s {
+                self.problems.column(s.file, column, format!(
+                    "a gap of {span:.3} s ({at}) is longer than joints.max_gap_s = {max_gap_s} s, the longest interpolated"
+                ));
+                ok = false;
+            } else {
+                filled.push(format!("{at} ({span:.3} s)"));
+            }
+        }
+        if ok {
+            self.repairs.push(Repair {
+                location: Location { file: s.file.to_string(), column: Some(column.to_string()), ..Default::default() },
+                message: format!(
+                    "{} gap(s) interpolated by cubic spline: {}",
+                    filled.len(),
+                    filled.iter().take(5).cloned().collect::<Vec<_>>().join(", ")
+                        + &if filled.len() > 5 { format!(" and {} more", filled.len() - 5) } else { String::new() }
+                ),
+            });
+        }
+        ok
     }
 
     fn load_calibrations(&mut self, segments: &[String]) -> Vec<NamedCalibration> {
@@ -833,238 +1080,4 @@ impl Importer<'_> {
         }
         out
     }
-}
-
-/// Parse CSV bytes: a header row, then numeric rows. Every bad cell and ragged row is reported.
-fn parse_csv(file: &str, bytes: &[u8], problems: &mut Problems) -> Option<Table> {
-    let mut reader = csv::ReaderBuilder::new().has_headers(true).flexible(true).trim(csv::Trim::All).from_reader(bytes);
-    let headers: Vec<String> = match reader.headers() {
-        Ok(h) => h.iter().map(str::to_string).collect(),
-        Err(e) => {
-            problems.file(file, format!("cannot read the CSV header: {e}"));
-            return None;
-        }
-    };
-    if headers.is_empty() || headers.iter().all(String::is_empty) {
-        problems.file(file, "expected a header row naming the columns");
-        return None;
-    }
-    let mut seen = BTreeSet::new();
-    let mut dup = false;
-    for h in &headers {
-        if h.is_empty() {
-            problems.file(file, "a column has an empty name in the header row");
-            dup = true;
-        } else if !seen.insert(h.clone()) {
-            problems.column(file, h, "the column name appears twice in the header row");
-            dup = true;
-        }
-    }
-    if dup {
-        return None;
-    }
-    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); headers.len()];
-    let mut bad = BTreeSet::new();
-    let mut rows = 0;
-    for (i, rec) in reader.records().enumerate() {
-        let row = i + 2;
-        let rec = match rec {
-            Ok(r) => r,
-            Err(e) => {
-                problems.row(file, row, format!("cannot read the row: {e}"));
-                continue;
-            }
-        };
-        if rec.len() != headers.len() {
-            problems.row(
-                file,
-                row,
-                format!("expected {} fields (as in the header), found {}", headers.len(), rec.len()),
-            );
-            continue;
-        }
-        rows += 1;
-        for (j, cell) in rec.iter().enumerate() {
-            let v = parse_cell(cell).unwrap_or_else(|msg| {
-                problems.cell(file, &headers[j], row, msg);
-                bad.insert(headers[j].clone());
-                f64::NAN
-            });
-            cols[j].push(v);
-        }
-    }
-    if rows == 0 {
-        problems.file(file, "expected rows of data after the header, found none");
-        return None;
-    }
-    Some(Table {
-        columns: headers.iter().cloned().zip(cols).collect(),
-        headers,
-        bad,
-        used: BTreeSet::new(),
-        ignored: BTreeSet::new(),
-    })
-}
-
-fn parse_cell(cell: &str) -> Result<f64, String> {
-    if cell.is_empty() {
-        return Err("missing value: expected a number".into());
-    }
-    match cell.parse::<f64>() {
-        Ok(v) if v.is_finite() => Ok(v),
-        Ok(_) => Err(format!("expected a finite number, found {cell}")),
-        Err(_) => Err(format!("expected a number, found {:?}", truncate(cell))),
-    }
-}
-
-fn truncate(s: &str) -> String {
-    if s.chars().count() > 24 { s.chars().take(24).collect::<String>() + "…" } else { s.to_string() }
-}
-
-/// Parse a table given as JSON columns.
-fn parse_columns(file: &str, cols: &BTreeMap<String, Vec<Value>>, problems: &mut Problems) -> Option<Table> {
-    if cols.is_empty() {
-        problems.file(file, "expected at least one column");
-        return None;
-    }
-    let lens: BTreeSet<usize> = cols.values().map(Vec::len).collect();
-    if lens.len() > 1 {
-        let desc: Vec<String> = cols.iter().map(|(k, v)| format!("{k}: {}", v.len())).collect();
-        problems.file(file, format!("columns must have the same length, found {}", desc.join(", ")));
-        return None;
-    }
-    if lens.iter().next().copied().unwrap_or(0) == 0 {
-        problems.file(file, "expected rows of data, found none");
-        return None;
-    }
-    let mut bad = BTreeSet::new();
-    let mut columns = BTreeMap::new();
-    for (name, cells) in cols {
-        let values: Vec<f64> = cells
-            .iter()
-            .enumerate()
-            .map(|(i, v)| {
-                let parsed = match v {
-                    Value::Number(n) => {
-                        n.as_f64().filter(|x| x.is_finite()).ok_or_else(|| "expected a finite number".to_string())
-                    }
-                    Value::Null => Err("missing value (null): expected a number".into()),
-                    Value::String(s) => parse_cell(s.trim()),
-                    other => Err(format!("expected a number, found {other}")),
-                };
-                parsed.unwrap_or_else(|msg| {
-                    // JSON tables have no header row: row i+1 is the i-th value (1-based).
-                    problems.cell(file, name, i + 1, msg);
-                    bad.insert(name.clone());
-                    f64::NAN
-                })
-            })
-            .collect();
-        columns.insert(name.clone(), values);
-    }
-    Some(Table {
-        headers: cols.keys().cloned().collect(),
-        columns,
-        bad,
-        used: BTreeSet::new(),
-        ignored: BTreeSet::new(),
-    })
-}
-
-/// Read a trial directory into one JSON document ([`TrialDocument`]) without checking the
-/// data: tables become columns of cells (numbers where a cell parses as one, text otherwise,
-/// so import reports them exactly as it would for the CSV), calibrations become JSON values.
-/// Problems that prevent building the document (no manifest, unreadable files, bad CSV
-/// structure) are returned.
-pub fn document_from_dir(dir: &Path) -> Result<TrialDocument, InvalidTrial> {
-    let mut problems = Problems::new();
-    let Some(manifest_name) = MANIFEST_FILE_NAMES.iter().find(|n| dir.join(n).is_file()) else {
-        problems.file(
-            &dir.display().to_string(),
-            format!("expected a manifest named {}", MANIFEST_FILE_NAMES.join(" or ")),
-        );
-        return Err(InvalidTrial { problems: problems.into_vec() });
-    };
-    let text = std::fs::read_to_string(dir.join(manifest_name)).map_err(|e| {
-        let mut p = Problems::new();
-        p.file(manifest_name, format!("cannot read the manifest: {e}"));
-        InvalidTrial { problems: p.into_vec() }
-    })?;
-    let manifest = parse_manifest_text(manifest_name, &text)?;
-    let lookup = DirectoryFiles::new(dir);
-    let mut tables = BTreeMap::new();
-    let mut calibrations = BTreeMap::new();
-    let str_at = |v: &Value, path: &[&str]| -> Option<String> {
-        let mut cur = v;
-        for p in path {
-            cur = cur.get(p)?;
-        }
-        cur.as_str().map(str::to_string)
-    };
-    let table_files: Vec<String> =
-        [&["imu", "file"][..], &["reference", "file"], &["joints", "file"], &["truth", "file"]]
-            .iter()
-            .filter_map(|p| str_at(&manifest, p))
-            .collect();
-    for file in table_files {
-        if tables.contains_key(&file) {
-            continue;
-        }
-        match lookup.get(&file) {
-            Ok(FileContent::Bytes(bytes)) => {
-                let mut reader = csv::ReaderBuilder::new().flexible(true).trim(csv::Trim::All).from_reader(&bytes[..]);
-                let headers: Vec<String> = match reader.headers() {
-                    Ok(h) => h.iter().map(str::to_string).collect(),
-                    Err(e) => {
-                        problems.file(&file, format!("cannot read the CSV header: {e}"));
-                        continue;
-                    }
-                };
-                let mut cols: BTreeMap<String, Vec<Value>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
-                for (i, rec) in reader.records().enumerate() {
-                    match rec {
-                        Ok(r) if r.len() == headers.len() => {
-                            for (h, cell) in headers.iter().zip(r.iter()) {
-                                let v = cell
-                                    .parse::<f64>()
-                                    .ok()
-                                    .filter(|x| x.is_finite())
-                                    .and_then(serde_json::Number::from_f64)
-                                    .map(Value::Number)
-                                    .unwrap_or_else(|| Value::String(cell.to_string()));
-                                cols.get_mut(h).expect("header column").push(v);
-                            }
-                        }
-                        Ok(r) => problems.row(
-                            &file,
-                            i + 2,
-                            format!("expected {} fields (as in the header), found {}", headers.len(), r.len()),
-                        ),
-                        Err(e) => problems.row(&file, i + 2, format!("cannot read the row: {e}")),
-                    }
-                }
-                tables.insert(file, cols);
-            }
-            Ok(_) => {}
-            Err(msg) => problems.file(&file, msg),
-        }
-    }
-    if let Some(list) = manifest.get("calibrations").and_then(Value::as_array) {
-        for path in list.iter().filter_map(Value::as_str) {
-            match lookup.get(path) {
-                Ok(FileContent::Bytes(bytes)) => match serde_json::from_slice::<Value>(&bytes) {
-                    Ok(v) => {
-                        calibrations.insert(path.to_string(), v);
-                    }
-                    Err(e) => problems.file(path, format!("not valid JSON: {e}")),
-                },
-                Ok(_) => {}
-                Err(msg) => problems.file(path, msg),
-            }
-        }
-    }
-    if !problems.is_empty() {
-        return Err(InvalidTrial { problems: problems.into_vec() });
-    }
-    Ok(TrialDocument { manifest, tables, calibrations })
 }

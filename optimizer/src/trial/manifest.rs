@@ -162,15 +162,100 @@ pub struct ImuTable {
     /// The nominal sample rate; it must agree with the time stamps.
     pub sample_rate_hz: f64,
     pub format: ImuFormat,
-    /// Units of physical data (ignored for raw counts).
-    #[serde(default)]
-    pub acc_unit: AccelerationUnit,
-    #[serde(default)]
-    pub gyr_unit: AngularRateUnit,
+    /// Units of physical data (default m/s²); only for `physical` data — on raw counts a
+    /// unit would be ignored, so import reports it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub acc_unit: Option<AccelerationUnit>,
+    /// Units of physical data (default deg/s); only for `physical` data.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gyr_unit: Option<AngularRateUnit>,
+    /// How the CSV file is written.
+    #[serde(default, skip_serializing_if = "CsvDialect::is_default")]
+    pub csv: CsvDialect,
+    /// Seconds added to every time stamp of this stream (after `time_unit`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub time_offset_s: f64,
+    /// Repair small clock faults onto the nominal clock; without it any fault is a problem.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock_repair: Option<ClockRepair>,
     /// Columns of `file` that are deliberately unused (e.g. magnetometer); any other
     /// unused column is reported, since it usually means a mistyped mapping.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ignored_columns: Vec<String>,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// How a CSV file is written (SPEC §3, real exports): the lab's own dialect, not rewritten.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CsvDialect {
+    /// The field delimiter, one ASCII character (`","`, `";"`, `"\t"`).
+    #[serde(default = "CsvDialect::default_delimiter")]
+    pub delimiter: char,
+    /// The decimal separator: `"."` or `","` (decimal commas need another delimiter).
+    #[serde(default = "CsvDialect::default_decimal")]
+    pub decimal: char,
+    /// Lines starting with this prefix (e.g. `"//"` of an MT Manager export) are skipped
+    /// wherever they are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub comment: Option<String>,
+    /// Lines skipped at the top of the file before anything else (a preamble).
+    #[serde(default)]
+    pub skip_lines: usize,
+    /// Whether the first (remaining) line names the columns.
+    #[serde(default = "CsvDialect::default_header")]
+    pub header: bool,
+    /// The column names of a file without a header row (`header = false`), in order.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub column_names: Option<Vec<String>>,
+}
+
+impl CsvDialect {
+    fn default_delimiter() -> char {
+        ','
+    }
+    fn default_decimal() -> char {
+        '.'
+    }
+    fn default_header() -> bool {
+        true
+    }
+    pub fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
+}
+
+impl Default for CsvDialect {
+    fn default() -> Self {
+        Self { delimiter: ',', decimal: '.', comment: None, skip_lines: 0, header: true, column_names: None }
+    }
+}
+
+/// Limits within which IMU clock faults are repaired onto the nominal clock
+/// `t₀ + k/sample_rate_hz` by cubic-spline resampling (and reported); beyond them they are
+/// problems.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClockRepair {
+    /// Samples missing from the clock in total (a step of 2T drops one).
+    #[serde(default)]
+    pub max_dropped_samples: usize,
+    /// Largest distance of a time stamp from its nominal tick, as a fraction of T.
+    #[serde(default = "ClockRepair::default_jitter")]
+    pub max_jitter_fraction: f64,
+}
+
+impl ClockRepair {
+    fn default_jitter() -> f64 {
+        0.25
+    }
 }
 
 /// One segment's IMU: its columns and how its axes map onto the sagittal plane.
@@ -208,6 +293,15 @@ pub struct AngleTable {
     pub columns: BTreeMap<String, String>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ignored_columns: Vec<String>,
+    #[serde(default, skip_serializing_if = "CsvDialect::is_default")]
+    pub csv: CsvDialect,
+    /// Seconds added to every time stamp of this stream (after `time_unit`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub time_offset_s: f64,
+    /// Empty or NaN cells (occlusion) are accepted: those samples are not scored. Only for
+    /// the reference.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub allow_gaps: bool,
 }
 
 /// The joint-sensor table and the joints in it.
@@ -223,6 +317,15 @@ pub struct JointTable {
     pub sensors: Vec<JointSpec>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ignored_columns: Vec<String>,
+    #[serde(default, skip_serializing_if = "CsvDialect::is_default")]
+    pub csv: CsvDialect,
+    /// Seconds added to every time stamp of this stream (after `time_unit`).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub time_offset_s: f64,
+    /// Gaps (empty or NaN cells) up to this long, in seconds, are interpolated and reported;
+    /// longer ones, or any gap without this key, are problems.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_gap_s: Option<f64>,
 }
 
 /// One joint sensor: measured angle θe = sign·(θ_proximal − θ_distal) + offset.

@@ -4,9 +4,14 @@
 //! [`manifest::TrialDocument`], checks everything and returns a [`Trial`] or *all* the
 //! [`Problem`]s it found; [`write`] writes a trial directory (the simulator uses it).
 
+mod clock;
+mod dialect;
+mod gaps;
 pub mod import;
 pub mod manifest;
 pub mod problems;
+mod schema;
+mod tables;
 pub mod write;
 
 use serde::{Deserialize, Serialize};
@@ -28,6 +33,39 @@ pub struct Trial {
     pub joints: Vec<JointRecording>,
     /// The calibrations carried by the trial (empty for physical IMU data).
     pub calibrations: Vec<NamedCalibration>,
+    /// What import repaired (clock faults, gaps), as `kftune validate` reports it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub repairs: Vec<Repair>,
+}
+
+/// One repair import made to the recorded data (a clock put onto its nominal ticks, a
+/// joint-sensor gap interpolated, reference gaps left unscored): where, and what was done.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Repair {
+    #[serde(flatten)]
+    pub location: Location,
+    pub message: String,
+}
+
+impl std::fmt::Display for Repair {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        Problem { location: self.location.clone(), message: self.message.clone() }.fmt(f)
+    }
+}
+
+/// Serde for series that may hold NaN (reference gaps): NaN is written as `null`, which JSON
+/// has instead of NaN, and read back as NaN.
+mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(v.iter().map(|x| (!x.is_nan()).then_some(*x)))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        let v: Vec<Option<f64>> = Vec::deserialize(d)?;
+        Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
+    }
 }
 
 /// How a segment's IMU axes map onto the sagittal plane (see [`manifest::SegmentSpec`]).
@@ -49,7 +87,9 @@ pub struct SegmentRecording {
     pub gyr: [Vec<f64>; 3],
     /// Sensor temperature, °C.
     pub temperature_c: Option<Vec<f64>>,
-    /// Optical reference absolute angle, degrees, resampled to the IMU clock.
+    /// Optical reference absolute angle, degrees, resampled to the IMU clock; NaN where the
+    /// reference has a gap (those samples are not scored).
+    #[serde(with = "nan_as_null")]
     pub reference_deg: Vec<f64>,
     /// True absolute angle (synthetic trials), degrees.
     pub truth_deg: Option<Vec<f64>>,

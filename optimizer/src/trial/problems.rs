@@ -3,7 +3,10 @@
 //! Import collects every problem instead of stopping at the first, the way a compiler's
 //! parser returns a tree and all its errors. Repeated problems of one kind in one column are
 //! folded into one entry that lists the first few rows and counts the rest, so a column of
-//! text does not produce thousands of lines.
+//! text does not produce thousands of lines. The list itself is bounded too: at most
+//! [`MAX_LISTED_PROBLEMS`] entries, each with its text and names cut to a few hundred
+//! characters, and one last entry counting what was left out — a file with 200,000 bad
+//! columns gives a short answer, not tens of megabytes.
 
 use std::collections::BTreeMap;
 use std::fmt;
@@ -67,12 +70,37 @@ impl fmt::Display for Problem {
 /// How many rows of one repeated problem are listed before the rest are only counted.
 const LISTED_ROWS: usize = 5;
 
+/// At most this many problems are listed; the rest are counted in a last entry.
+pub const MAX_LISTED_PROBLEMS: usize = 100;
+
+/// A message longer than this many characters is cut (it quotes the user's data).
+const MAX_MESSAGE_CHARS: usize = 600;
+
+/// A file, field or column name longer than this many characters is cut.
+const MAX_NAME_CHARS: usize = 120;
+
+/// `s` cut to `max` characters, with an ellipsis when cut.
+pub(crate) fn cut(s: &str, max: usize) -> String {
+    if s.chars().count() > max { s.chars().take(max).collect::<String>() + "…" } else { s.to_string() }
+}
+
+/// A list of names for a message: the first `shown`, then how many more.
+pub(crate) fn name_list(names: &[String], shown: usize) -> String {
+    let listed: Vec<String> = names.iter().take(shown).map(|n| cut(n, MAX_NAME_CHARS)).collect();
+    match names.len().saturating_sub(shown) {
+        0 => listed.join(", "),
+        more => format!("{} and {more} more", listed.join(", ")),
+    }
+}
+
 /// An accumulator of problems, folding per-row repeats.
 #[derive(Debug, Default)]
 pub struct Problems {
     items: Vec<Problem>,
     /// (file, column, message) → index into `items`, for folding row problems.
     row_index: BTreeMap<(String, String, String), usize>,
+    /// Problems found beyond [`MAX_LISTED_PROBLEMS`], only counted.
+    unlisted: usize,
 }
 
 impl Problems {
@@ -111,16 +139,15 @@ impl Problems {
             }
             return;
         }
+        if self.items.len() >= MAX_LISTED_PROBLEMS {
+            self.unlisted += 1;
+            return;
+        }
         self.row_index.insert(key, self.items.len());
-        self.items.push(Problem {
-            location: Location {
-                file: file.into(),
-                column: Some(column.into()),
-                rows: vec![row],
-                ..Default::default()
-            },
+        self.push(
+            Location { file: file.into(), column: Some(column.into()), rows: vec![row], ..Default::default() },
             message,
-        });
+        );
     }
 
     /// A problem in a row that is not about one column.
@@ -136,28 +163,53 @@ impl Problems {
             }
             return;
         }
+        if self.items.len() >= MAX_LISTED_PROBLEMS {
+            self.unlisted += 1;
+            return;
+        }
         self.row_index.insert(key, self.items.len());
-        self.items
-            .push(Problem { location: Location { file: file.into(), rows: vec![row], ..Default::default() }, message });
+        self.push(Location { file: file.into(), rows: vec![row], ..Default::default() }, message);
     }
 
-    pub fn push(&mut self, location: Location, message: impl Into<String>) {
-        self.items.push(Problem { location, message: message.into() });
+    /// Add a problem (names and text cut to a bounded length), or only count it once
+    /// [`MAX_LISTED_PROBLEMS`] are listed.
+    pub fn push(&mut self, mut location: Location, message: impl Into<String>) {
+        if self.items.len() >= MAX_LISTED_PROBLEMS {
+            self.unlisted += 1;
+            return;
+        }
+        location.file = cut(&location.file, MAX_NAME_CHARS);
+        location.field = location.field.map(|f| cut(&f, MAX_NAME_CHARS));
+        location.column = location.column.map(|c| cut(&c, MAX_NAME_CHARS));
+        self.items.push(Problem { location, message: cut(&message.into(), MAX_MESSAGE_CHARS) });
     }
 
     pub fn extend(&mut self, other: impl IntoIterator<Item = Problem>) {
-        self.items.extend(other);
+        for p in other {
+            self.push(p.location, p.message);
+        }
     }
 
     pub fn is_empty(&self) -> bool {
-        self.items.is_empty()
+        self.items.is_empty() && self.unlisted == 0
     }
 
+    /// How many problems were found (listed or not).
     pub fn len(&self) -> usize {
-        self.items.len()
+        self.items.len() + self.unlisted
     }
 
-    pub fn into_vec(self) -> Vec<Problem> {
+    /// The listed problems, and when some were left out a last one saying how many.
+    pub fn into_vec(mut self) -> Vec<Problem> {
+        if self.unlisted > 0 {
+            self.items.push(Problem {
+                location: Location { file: "trial".into(), ..Default::default() },
+                message: format!(
+                    "{} more problem(s) not listed (at most {MAX_LISTED_PROBLEMS} are); fix the ones above and import again",
+                    self.unlisted
+                ),
+            });
+        }
         self.items
     }
 }
@@ -189,5 +241,22 @@ mod tests {
             "imu.csv, rows 2, 3, 4, 5, 6 and 13 more, column \"trunk_acc_x\": expected a number, found text"
         );
         assert_eq!(v[1].to_string(), "imu.csv, row 4, column \"trunk_acc_y\": expected a number, found text");
+    }
+
+    #[test]
+    fn the_list_is_bounded_and_counts_what_it_leaves_out() {
+        let mut p = Problems::new();
+        let long = "c".repeat(10_000);
+        for i in 0..5000 {
+            p.column("wide.csv", &format!("{long}{i}"), format!("extra column {}", "x".repeat(5000)));
+        }
+        assert_eq!(p.len(), 5000);
+        let v = p.into_vec();
+        assert_eq!(v.len(), MAX_LISTED_PROBLEMS + 1);
+        assert!(v[0].location.column.as_ref().unwrap().chars().count() <= MAX_NAME_CHARS + 1);
+        assert!(v[0].message.chars().count() <= MAX_MESSAGE_CHARS + 1);
+        assert_eq!(v[MAX_LISTED_PROBLEMS].message.split(' ').next(), Some("4900"));
+        let bytes = serde_json::to_vec(&v).unwrap().len();
+        assert!(bytes < 100_000, "{bytes} bytes");
     }
 }
