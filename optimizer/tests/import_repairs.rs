@@ -17,32 +17,16 @@ use optimizer::study::{Study, StudyConfig, StudyError};
 use optimizer::trial::import::{ImportOptions, import_dir};
 use optimizer::trial::{Problem, Trial};
 
-const BASE: &str = r#"format_version = 1
+/// A two-segment export with a CSV reference and a knee potentiometer.
+static BASE: std::sync::LazyLock<String> = std::sync::LazyLock::new(|| {
+    format!(
+        "{}{}{}",
+        r#"format_version = 1
 name = "shape"
 
-[imu]
-file = "imu.csv"
-time_column = "t"
-sample_rate_hz = 100.0
-format = "physical"
-
-[[segments]]
-name = "thigh"
-acc_columns = ["ax", "ay", "az"]
-gyr_columns = ["gx", "gy", "gz"]
-gyro_axis = "+z"
-accel_cos_axis = "+x"
-accel_sin_axis = "-y"
-
-[[segments]]
-name = "shank"
-acc_columns = ["bx", "by", "bz"]
-gyr_columns = ["hx", "hy", "hz"]
-gyro_axis = "+z"
-accel_cos_axis = "+x"
-accel_sin_axis = "-y"
-
-[reference]
+"#,
+        export::TWO_SEGMENTS_AT_100_HZ,
+        r#"[reference]
 file = "ref.csv"
 time_column = "t"
 columns = { thigh = "thigh", shank = "shank" }
@@ -51,7 +35,9 @@ columns = { thigh = "thigh", shank = "shank" }
 file = "knee.csv"
 time_column = "t"
 sensors = [{ name = "knee", column = "knee", proximal = "thigh", distal = "shank", sign = 1 }]
-"#;
+"#
+    )
+});
 
 const DURATION_S: f64 = 40.0;
 
@@ -73,7 +59,7 @@ fn problems(manifest: &str, faults: &Faults) -> Vec<Problem> {
 /// not accept, or whose point is a mismatch with the data).
 fn problems_over_base(manifest: &str) -> Vec<Problem> {
     let tmp = tempfile::tempdir().unwrap();
-    write_export(tmp.path(), BASE, DURATION_S, &Faults::NONE);
+    write_export(tmp.path(), &BASE, DURATION_S, &Faults::NONE);
     std::fs::write(tmp.path().join("trial.toml"), manifest).unwrap();
     match import_dir(tmp.path(), &ImportOptions::default()) {
         Ok(_) => panic!("expected problems from:\n{manifest}"),
@@ -108,7 +94,7 @@ fn faults(f: impl FnOnce(&mut Faults)) -> Faults {
 
 #[test]
 fn a_clean_export_imports_without_repairs() {
-    let (_d, t) = import(BASE, &Faults::NONE);
+    let (_d, t) = import(&BASE, &Faults::NONE);
     let t = t.unwrap();
     assert_eq!(t.len(), 4000);
     assert!(t.repairs.is_empty());
@@ -116,7 +102,7 @@ fn a_clean_export_imports_without_repairs() {
 
 #[test]
 fn clock_faults_within_the_limits_are_repaired_and_beyond_them_are_problems() {
-    let repairable = with(BASE, "imu.clock_repair", "max_dropped_samples = 1\nmax_jitter_fraction = 0.2");
+    let repairable = with(&BASE, "imu.clock_repair", "max_dropped_samples = 1\nmax_jitter_fraction = 0.2");
     let one_drop = faults(|f| {
         f.dropped = vec![2000];
         f.jitter_fraction = 0.15;
@@ -143,8 +129,8 @@ fn clock_faults_within_the_limits_are_repaired_and_beyond_them_are_problems() {
         &["imu.csv", "column \"t\"", "beyond imu.clock_repair.max_jitter_fraction = 0.2"],
     );
     // Without clock_repair, a dropped sample is an irregular step, with the way out named.
-    assert_problem(&problems(BASE, &one_drop), &["irregular time step", "see imu.clock_repair"]);
-    let bad_limit = with(BASE, "imu.clock_repair", "max_jitter_fraction = 0.7");
+    assert_problem(&problems(&BASE, &one_drop), &["irregular time step", "see imu.clock_repair"]);
+    let bad_limit = with(&BASE, "imu.clock_repair", "max_jitter_fraction = 0.7");
     assert_problem(&problems_over_base(&bad_limit), &["imu.clock_repair.max_jitter_fraction", "[0, 0.5)"]);
 }
 
@@ -161,7 +147,7 @@ fn short_joint_gaps_are_interpolated_and_long_ones_are_problems() {
     assert_problem(&problems(&allowed, &long), &["knee.csv", "knee", "longer than joints.max_gap_s = 0.05"]);
     let at_start = faults(|f| f.joint_gap = Some(0..3));
     assert_problem(&problems(&allowed, &at_start), &["knee.csv", "gap at the start", "cannot be interpolated"]);
-    assert_problem(&problems(BASE, &short), &["knee.csv", "finite number", "set joints.max_gap_s"]);
+    assert_problem(&problems(&BASE, &short), &["knee.csv", "finite number", "set joints.max_gap_s"]);
 }
 
 #[test]
@@ -178,16 +164,16 @@ fn reference_gaps_are_accepted_when_allowed_and_reported() {
     // NaN survives storage as JSON (null).
     let stored: Trial = serde_json::from_str(&serde_json::to_string(&t).unwrap()).unwrap();
     assert_eq!(stored.segments[0].reference_deg.iter().filter(|v| v.is_nan()).count(), unscored);
-    assert_problem(&problems(BASE, &gap), &["ref.csv", "missing value", "reference.allow_gaps = true"]);
+    assert_problem(&problems(&BASE, &gap), &["ref.csv", "missing value", "reference.allow_gaps = true"]);
 }
 
 #[test]
 fn dialect_and_offset_problems_name_the_key() {
-    let comma_comma = with(BASE, "imu.csv", "decimal = \",\"");
+    let comma_comma = with(&BASE, "imu.csv", "decimal = \",\"");
     assert_problem(&problems_over_base(&comma_comma), &["imu.csv.decimal", "also the delimiter"]);
-    let names_with_header = with(BASE, "imu.csv", "column_names = [\"t\"]");
+    let names_with_header = with(&BASE, "imu.csv", "column_names = [\"t\"]");
     assert_problem(&problems_over_base(&names_with_header), &["imu.csv.column_names", "would be ignored"]);
-    let skip_all = with(BASE, "reference.csv", "skip_lines = 100000");
+    let skip_all = with(&BASE, "reference.csv", "skip_lines = 100000");
     assert_problem(&problems_over_base(&skip_all), &["ref.csv", "skips the whole file"]);
     // An offset that moves the reference off the IMU span says so.
     let late = BASE.replacen("[reference]\n", "[reference]\ntime_offset_s = 3.0\n", 1);
@@ -253,7 +239,7 @@ fn values_that_would_be_ignored_are_problems() {
 #[test]
 fn a_file_with_200000_columns_gives_a_short_answer() {
     let tmp = tempfile::tempdir().unwrap();
-    write_export(tmp.path(), BASE, DURATION_S, &Faults::NONE);
+    write_export(tmp.path(), &BASE, DURATION_S, &Faults::NONE);
     // The issue's 11 MiB CSV: 200,000 columns.
     let header: Vec<String> = (0..200_000).map(|i| format!("column_number_{i}")).collect();
     let row = vec!["1"; 200_000].join(",");

@@ -32,7 +32,7 @@ const DURATION_S: f64 = 40.0;
 fn every_documented_example_imports_and_gives_back_the_closed_form() {
     let examples = documented_examples();
     let names: Vec<&str> = examples.iter().map(|(n, _)| n.as_str()).collect();
-    assert_eq!(names, ["xsens", "decimal-comma", "physical", "no-joints"]);
+    assert_eq!(names, ["xsens", "decimal-comma", "physical", "no-joints", "c3d"]);
     for (name, manifest) in &examples {
         let tmp = tempfile::tempdir().unwrap();
         let m: optimizer::trial::Manifest = toml::from_str(manifest).unwrap();

@@ -83,6 +83,7 @@ fn angle_table(file: &str) -> AngleTable {
         csv: Default::default(),
         time_offset_s: 0.0,
         allow_gaps: false,
+        c3d: None,
     }
 }
 

@@ -36,28 +36,38 @@ pub(crate) fn resample(x: &[f64], y: &[f64], targets: &[f64], keep_gaps: bool) -
     let (first, last) = (x[0], x[x.len() - 1]);
     let clamped: Vec<f64> = targets.iter().map(|&t| t.clamp(first, last)).collect();
     let has_gaps = y.iter().any(|v| v.is_nan());
-    let values = if has_gaps {
+    if !has_gaps {
+        return CubicSpline::new(x, y).eval_sorted(&clamped);
+    }
+    if !keep_gaps {
         let (fx, fy): (Vec<f64>, Vec<f64>) =
             x.iter().zip(y).filter(|(_, v)| !v.is_nan()).map(|(a, b)| (*a, *b)).unzip();
-        CubicSpline::new(&fx, &fy).eval_sorted(&clamped)
-    } else {
-        CubicSpline::new(x, y).eval_sorted(&clamped)
-    };
-    if !(keep_gaps && has_gaps) {
-        return values;
+        return CubicSpline::new(&fx, &fy).eval_sorted(&clamped);
     }
-    values
-        .into_iter()
-        .zip(&clamped)
-        .map(|(v, &t)| {
-            // The interval [x[j-1], x[j]] holding t; an exact hit needs only its own sample.
-            let j = x.partition_point(|&xi| xi < t);
-            let exact = j < x.len() && x[j] == t;
-            let gap =
-                if exact { y[j].is_nan() } else { y[j.saturating_sub(1)].is_nan() || y[j.min(x.len() - 1)].is_nan() };
-            if gap { f64::NAN } else { v }
-        })
-        .collect()
+    // Kept gaps: each stretch between gaps gets its own spline, so that a long gap does not
+    // bend the curve next to it; a target inside or next to a gap is NaN.
+    let mut out = vec![f64::NAN; clamped.len()];
+    let mut start = 0;
+    while start < y.len() {
+        if y[start].is_nan() {
+            start += 1;
+            continue;
+        }
+        let end = (start..y.len()).find(|&k| y[k].is_nan()).unwrap_or(y.len());
+        let (lo, hi) = (x[start], x[end - 1]);
+        let from = clamped.partition_point(|&t| t < lo);
+        let to = clamped.partition_point(|&t| t <= hi);
+        if from < to {
+            if end - start >= 2 {
+                let piece = CubicSpline::new(&x[start..end], &y[start..end]).eval_sorted(&clamped[from..to]);
+                out[from..to].copy_from_slice(&piece);
+            } else {
+                out[from..to].fill(y[start]); // one sample between gaps: only exact hits
+            }
+        }
+        start = end;
+    }
+    out
 }
 
 #[cfg(test)]

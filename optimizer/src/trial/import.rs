@@ -12,6 +12,7 @@ use std::path::{Component, Path, PathBuf};
 use serde_json::Value;
 
 use super::clock::{self, ClockVerdict};
+use super::manifest::C3dAngles;
 use super::manifest::{
     AngleTable, CsvDialect, ImuFormat, MANIFEST_FILE_NAMES, MANIFEST_FORMAT_VERSION, Manifest, TimeUnit, TrialDocument,
 };
@@ -19,7 +20,7 @@ use super::problems::{InvalidTrial, Location, Problems, name_list};
 pub use super::tables::document_from_dir;
 use super::tables::{ReadRules, Table, parse_columns, parse_csv};
 use super::{JointRecording, NamedCalibration, Repair, SagittalMapping, SegmentRecording, Trial};
-use super::{dialect, gaps, schema};
+use super::{c3d, dialect, gaps, schema};
 use crate::calibration::CalibrationFile;
 use crate::numeric::CubicSpline;
 use crate::protocol::Protocol;
@@ -310,6 +311,8 @@ struct StreamUse<'m> {
     ignored: &'m [String],
     dialect: &'m CsvDialect,
     gaps: GapRule,
+    /// Set when `file` is a C3D file (the reference only).
+    c3d: Option<&'m C3dAngles>,
     /// Factor to the trial's units (degrees for angle streams; 1 for the IMU).
     scale: f64,
 }
@@ -339,14 +342,18 @@ fn stream_uses(m: &Manifest) -> Vec<StreamUse<'_>> {
         StreamUse {
             section,
             file: &t.file,
-            time_column: &t.time_column,
-            time_unit: t.time_unit,
+            time_column: if t.c3d.is_some() { c3d::TIME_COLUMN } else { &t.time_column },
+            time_unit: if t.c3d.is_some() { TimeUnit::Seconds } else { t.time_unit },
             time_offset_s: t.time_offset_s,
-            columns: t.columns.values().cloned().collect(),
+            columns: match &t.c3d {
+                Some(spec) => spec.segments.keys().cloned().collect(),
+                None => t.columns.values().cloned().collect(),
+            },
             ignored: &t.ignored_columns,
             dialect: &t.csv,
             gaps,
-            scale: t.angle_unit.to_degrees(),
+            c3d: t.c3d.as_ref(),
+            scale: if t.c3d.is_some() { 1.0 } else { t.angle_unit.to_degrees() },
         }
     }
     let mut out = vec![StreamUse {
@@ -359,6 +366,7 @@ fn stream_uses(m: &Manifest) -> Vec<StreamUse<'_>> {
         ignored: &m.imu.ignored_columns,
         dialect: &m.imu.csv,
         gaps: GapRule::Refuse,
+        c3d: None,
         scale: 1.0,
     }];
     let reference_gaps = if m.reference.allow_gaps { GapRule::NotScored } else { GapRule::Refuse };
@@ -377,10 +385,21 @@ fn stream_uses(m: &Manifest) -> Vec<StreamUse<'_>> {
             ignored: &j.ignored_columns,
             dialect: &j.csv,
             gaps: j.max_gap_s.map_or(GapRule::Refuse, |max_gap_s| GapRule::Interpolate { max_gap_s }),
+            c3d: None,
             scale: j.angle_unit.to_degrees(),
         });
     }
     out
+}
+
+/// The factor to degrees of an angle section's `angle_unit`.
+fn m_angle_unit(m: &Manifest, section: &str) -> f64 {
+    match section {
+        "reference" => m.reference.angle_unit.to_degrees(),
+        "truth" => m.truth.as_ref().map_or(1.0, |t| t.angle_unit.to_degrees()),
+        "joints" => m.joints.as_ref().map_or(1.0, |j| j.angle_unit.to_degrees()),
+        _ => 1.0,
+    }
 }
 
 struct Importer<'a> {
@@ -491,7 +510,8 @@ impl Importer<'_> {
                 gap_columns,
                 gap_hint: sharing.iter().find_map(|o| o.gap_hint()),
             };
-            self.load_table(s.file, &rules);
+            // A C3D table comes out in degrees: its angle unit is applied as it is read.
+            self.load_table(s.file, &rules, sharing[0].c3d.map(|spec| (spec, m_angle_unit(self.m, s.section))));
             if let Some(Some(t)) = self.tables.get_mut(s.file) {
                 t.used.insert(s.time_column.to_string());
                 t.used.extend(s.columns.iter().cloned());
@@ -640,7 +660,10 @@ impl Importer<'_> {
                     acc: std::array::from_fn(|i| scaled(&s.acc_columns[i], acc_scale)),
                     gyr: std::array::from_fn(|i| scaled(&s.gyr_columns[i], gyr_scale)),
                     temperature_c: s.temperature_column.as_ref().map(col),
-                    reference_deg: reference[&m.reference.columns[&s.name]].clone(),
+                    reference_deg: match &m.reference.c3d {
+                        Some(_) => reference[&s.name].clone(),
+                        None => reference[&m.reference.columns[&s.name]].clone(),
+                    },
                     truth_deg: truth.as_ref().map(|tr| tr[&m.truth.as_ref().unwrap().columns[&s.name]].clone()),
                 }
             })
@@ -704,6 +727,38 @@ impl Importer<'_> {
     }
 
     fn check_angle_table_keys(&mut self, which: &str, t: &AngleTable, segments: &[String]) {
+        let mf = self.mf;
+        if let Some(spec) = &t.c3d {
+            if which != "reference" {
+                self.problems.field(mf, &format!("{which}.c3d"), "only the reference may be read from a C3D file");
+            }
+            c3d::check_spec(mf, &format!("{which}.c3d"), spec, segments, self.problems);
+            for (key, set) in [
+                ("time_column", !t.time_column.is_empty()),
+                ("columns", !t.columns.is_empty()),
+                ("csv", !t.csv.is_default()),
+                ("ignored_columns", !t.ignored_columns.is_empty()),
+            ] {
+                if set {
+                    self.problems.field(
+                        mf,
+                        &format!("{which}.{key}"),
+                        format!(
+                            "{} is a C3D file ({which}.c3d), so this CSV setting would be ignored — leave it out",
+                            t.file
+                        ),
+                    );
+                }
+            }
+            return;
+        }
+        if t.time_column.is_empty() {
+            self.problems.field(
+                mf,
+                &format!("{which}.time_column"),
+                "missing required field (the time column of the CSV file)",
+            );
+        }
         for key in t.columns.keys() {
             if !segments.contains(key) {
                 self.problems.field(
@@ -776,7 +831,7 @@ impl Importer<'_> {
         links
     }
 
-    fn load_table(&mut self, file: &str, rules: &ReadRules) {
+    fn load_table(&mut self, file: &str, rules: &ReadRules, c3d: Option<(&C3dAngles, f64)>) {
         if self.tables.contains_key(file) {
             return;
         }
@@ -785,7 +840,10 @@ impl Importer<'_> {
                 self.problems.file(file, msg);
                 None
             }
-            Ok(FileContent::Bytes(bytes)) => parse_csv(file, &bytes, rules, self.problems),
+            Ok(FileContent::Bytes(bytes)) => match c3d {
+                Some((spec, to_degrees)) => c3d::read_angles(file, &bytes, spec, to_degrees, self.problems),
+                None => parse_csv(file, &bytes, rules, self.problems),
+            },
             Ok(FileContent::Columns(cols)) => parse_columns(file, cols, rules, self.problems),
             Ok(FileContent::Json(_)) => {
                 self.problems.file(file, "expected a table, found a calibration");
@@ -950,6 +1008,21 @@ impl Importer<'_> {
             return false;
         }
         let GapRule::Interpolate { max_gap_s } = s.gaps else {
+            if s.gaps == GapRule::Refuse && s.c3d.is_some() {
+                // A CSV's gap cells were reported as they were read; a C3D's invalid markers are
+                // only known now.
+                self.problems.column(
+                    s.file,
+                    column,
+                    format!(
+                        "invalid (occluded) markers in {} stretch(es) from frame {} ({})",
+                        runs.len(),
+                        row_list(&runs.iter().map(|(a, _)| rows[*a]).collect::<Vec<_>>()),
+                        s.gap_hint().unwrap_or_default()
+                    ),
+                );
+                return false;
+            }
             return true; // NotScored: any gap is fine; Refuse: the cells were already reported
         };
         let mut ok = true;

@@ -279,17 +279,21 @@ pub struct SegmentSpec {
     pub accel_sin_axis: SignedAxis,
 }
 
-/// A table of angles with one column per segment (reference or truth).
+/// A table of angles with one column per segment (reference or truth), or (reference only)
+/// a C3D file with [`AngleTable::c3d`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AngleTable {
     pub file: String,
+    /// Required for a CSV table; a C3D file's time comes from its frame rate.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub time_column: String,
     #[serde(default)]
     pub time_unit: TimeUnit,
     #[serde(default)]
     pub angle_unit: AngleUnit,
-    /// Segment name → column name.
+    /// Segment name → column name (CSV tables).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub columns: BTreeMap<String, String>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ignored_columns: Vec<String>,
@@ -302,6 +306,43 @@ pub struct AngleTable {
     /// the reference.
     #[serde(default, skip_serializing_if = "is_false")]
     pub allow_gaps: bool,
+    /// `file` is a C3D file, and this says where each segment's angle is in it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub c3d: Option<C3dAngles>,
+}
+
+/// The reference angles in a C3D file (SPEC §3): per segment from two or three markers
+/// projected on the sagittal plane, or from an angle channel. Frame f (0-based) is at
+/// `f / POINT:RATE` seconds (plus the table's `time_offset_s`); a marker with a negative
+/// residual (the C3D mark of an invalid point) is a gap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct C3dAngles {
+    /// The lab axes spanning the sagittal plane, `[forward, up]` with signs, e.g.
+    /// `["+x", "+z"]`: a segment's angle is atan2(forward, up) of its direction (0° pointing
+    /// up, positive tilting forward), unwrapped over time.
+    pub plane: [SignedAxis; 2],
+    /// Segment name → where its angle is, one entry per segment.
+    pub segments: BTreeMap<String, C3dSegmentAngle>,
+}
+
+/// Where one segment's angle is in a C3D file: `markers` or `angle` (not both).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct C3dSegmentAngle {
+    /// Two marker labels `[a, b]`: the direction from b to a; three `[a, b, c]`: from the
+    /// midpoint of b and c (e.g. the lateral and medial knee) to a.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub markers: Vec<String>,
+    /// A point label holding angles (e.g. `"RThighAngles"`), in the table's `angle_unit`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub angle: Option<String>,
+    /// Which component of `angle` is the sagittal angle, with its sign (`"+x"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub component: Option<SignedAxis>,
+    /// Degrees added to the angle (mounting of the markers relative to the IMU's zero).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub offset_deg: f64,
 }
 
 /// The joint-sensor table and the joints in it.

@@ -4,6 +4,7 @@
 //! [`manifest::TrialDocument`], checks everything and returns a [`Trial`] or *all* the
 //! [`Problem`]s it found; [`write`] writes a trial directory (the simulator uses it).
 
+mod c3d;
 mod clock;
 mod dialect;
 mod gaps;

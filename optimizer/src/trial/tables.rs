@@ -194,6 +194,37 @@ pub fn document_from_dir(dir: &Path) -> Result<TrialDocument, InvalidTrial> {
         if tables.contains_key(file) {
             continue;
         }
+        // A C3D reference travels as the angles it gives: a time column and one per segment.
+        let c3d_spec: Option<super::manifest::C3dAngles> =
+            manifest.get(section).and_then(|s| s.get("c3d")).and_then(|d| serde_json::from_value(d.clone()).ok());
+        if let Some(spec) = c3d_spec {
+            match lookup.get(file) {
+                Ok(FileContent::Bytes(bytes)) => {
+                    let unit: super::manifest::AngleUnit = manifest
+                        .get(section)
+                        .and_then(|s| s.get("angle_unit"))
+                        .and_then(|u| serde_json::from_value(u.clone()).ok())
+                        .unwrap_or_default();
+                    if let Some(t) = super::c3d::read_angles(file, &bytes, &spec, unit.to_degrees(), &mut problems) {
+                        let cols = t
+                            .columns
+                            .into_iter()
+                            .map(|(k, v)| {
+                                let cells = v
+                                    .into_iter()
+                                    .map(|x| serde_json::Number::from_f64(x).map_or(Value::Null, Value::Number))
+                                    .collect();
+                                (k, cells)
+                            })
+                            .collect();
+                        tables.insert(file.to_string(), cols);
+                    }
+                }
+                Ok(_) => {}
+                Err(msg) => problems.file(file, msg),
+            }
+            continue;
+        }
         // A dialect import would refuse is read as the default one; import reports it.
         let dialect: CsvDialect = manifest
             .get(section)

@@ -118,10 +118,14 @@ pub fn write_export(dir: &Path, manifest_toml: &str, duration_s: f64, faults: &F
         (rows, gaps)
     };
     let r = &m.reference;
-    let mut header = vec![r.time_column.clone()];
-    header.extend(m.segments.iter().map(|s| r.columns[&s.name].clone()));
-    let (rows, gaps) = angle_rows(r.time_offset_s, r.angle_unit, faults.reference_gap.as_ref());
-    write_table(&dir.join(&r.file), &r.csv, &header, &rows, Some((&gaps, "")));
+    if let Some(spec) = &r.c3d {
+        write_c3d_reference(&dir.join(&r.file), &m, spec, duration_s, faults);
+    } else {
+        let mut header = vec![r.time_column.clone()];
+        header.extend(m.segments.iter().map(|s| r.columns[&s.name].clone()));
+        let (rows, gaps) = angle_rows(r.time_offset_s, r.angle_unit, faults.reference_gap.as_ref());
+        write_table(&dir.join(&r.file), &r.csv, &header, &rows, Some((&gaps, "")));
+    }
 
     if let Some(j) = &m.joints {
         let count = ((duration_s + 0.4) * JOINT_RATE_HZ) as usize;
@@ -191,4 +195,107 @@ fn write_table(path: &Path, d: &CsvDialect, header: &[String], rows: &[Vec<f64>]
         std::fs::create_dir_all(parent).unwrap();
     }
     std::fs::write(path, out).unwrap();
+}
+
+/// The IMU table and two segments (thigh, shank) of physical data at 100 Hz that several
+/// tests' manifests share.
+pub const TWO_SEGMENTS_AT_100_HZ: &str = r#"[imu]
+file = "imu.csv"
+time_column = "t"
+sample_rate_hz = 100.0
+format = "physical"
+
+[[segments]]
+name = "thigh"
+acc_columns = ["ax", "ay", "az"]
+gyr_columns = ["gx", "gy", "gz"]
+gyro_axis = "+z"
+accel_cos_axis = "+x"
+accel_sin_axis = "-y"
+
+[[segments]]
+name = "shank"
+acc_columns = ["bx", "by", "bz"]
+gyr_columns = ["hx", "hy", "hz"]
+gyro_axis = "+z"
+accel_cos_axis = "+x"
+accel_sin_axis = "-y"
+
+"#;
+
+/// A C3D reference as `spec` describes it, 120 frames a second from the table's
+/// `time_offset_s` (which must be ≤ 0 to cover the IMU span): each segment's markers placed
+/// at its closed-form angle (less its `offset_deg`) in the named plane, an angle channel
+/// holding it in the table's `angle_unit`; `faults.reference_gap` frames mark every
+/// segment's second marker (or its angle channel) invalid.
+pub fn write_c3d_reference(
+    path: &Path,
+    m: &Manifest,
+    spec: &optimizer::trial::manifest::C3dAngles,
+    duration_s: f64,
+    faults: &Faults,
+) {
+    use c3dio::{C3d, MarkerPoint};
+    let offset = m.reference.time_offset_s;
+    let frames = ((duration_s - offset + 0.2) * REFERENCE_RATE_HZ) as usize;
+    let [forward, up] = spec.plane;
+    let lateral = 3 - forward.axis - up.axis;
+    let mut labels: Vec<String> = Vec::new();
+    for source in spec.segments.values() {
+        labels.extend(source.markers.iter().cloned());
+        labels.extend(source.angle.iter().cloned());
+    }
+    let mut c3d = C3d::new();
+    // c3dio's writer looks these groups up by name.
+    for group in ["POINT", "ANALOG", "FORCE_PLATFORM", "EVENT", "EVENT_CONTEXT", "MANUFACTURER", "SEG"] {
+        c3d.parameters.insert_group(group, String::new());
+    }
+    c3d.points.labels = labels;
+    c3d.points.frame_rate = REFERENCE_RATE_HZ as f32;
+    c3d.points.scale_factor = 1.0;
+    c3d.points.first_frame = 1;
+    c3d.points.last_frame = frames as u16;
+    c3d.points.units = ['m', ' ', ' ', ' '];
+    for f in 0..frames {
+        let t = offset + f as f64 / REFERENCE_RATE_HZ;
+        let mut row = Vec::new();
+        for (name, source) in &spec.segments {
+            let i = m.segments.iter().position(|s| &s.name == name).unwrap();
+            let angle = (theta(i, t) - source.offset_deg).to_radians();
+            let mut base = [0.0; 3];
+            base[forward.axis] = 0.3 * i as f64 + 0.05 * t.sin();
+            base[up.axis] = 1.0 - 0.4 * i as f64;
+            let mut tip = base;
+            tip[forward.axis] += forward.sign() * 0.4 * angle.sin();
+            tip[up.axis] += up.sign() * 0.4 * angle.cos();
+            let mut points = vec![tip];
+            match source.markers.len() {
+                2 => points.push(base),
+                3 => {
+                    let (mut b, mut c) = (base, base);
+                    b[lateral] += 0.04;
+                    c[lateral] -= 0.04;
+                    points.extend([b, c]);
+                }
+                _ if source.component.is_none() => points.push(base), // a malformed spec: any points
+                _ => {
+                    let c = source.component.unwrap();
+                    let mut v = [0.0; 3];
+                    v[c.axis] = c.sign() * (theta(i, t) - source.offset_deg) / m.reference.angle_unit.to_degrees();
+                    points = vec![v];
+                }
+            }
+            let occluded = faults.reference_gap.as_ref().is_some_and(|g| g.contains(&f));
+            for (k, p) in points.iter().enumerate() {
+                let mut mp = MarkerPoint::new(p[0] as f32, p[1] as f32, p[2] as f32);
+                // The second marker, or an angle channel's only point.
+                if occluded && k == points.len().min(2) - 1 {
+                    mp.residual = -1.0;
+                }
+                row.push(mp);
+            }
+        }
+        c3d.points.push_row(row);
+    }
+    c3d.write_path(path.to_path_buf()).expect("c3dio writes the file");
 }
