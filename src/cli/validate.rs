@@ -82,9 +82,15 @@ pub fn run(args: ValidateArgs) -> anyhow::Result<ExitCode> {
         notes.push("no joint sensors: the default filter set leaves out the Markovian filter".into());
     }
     if args.json {
-        println!("{}", serde_json::json!({ "valid": true, "summary": summary(&trial), "notes": notes }));
+        println!(
+            "{}",
+            serde_json::json!({ "valid": true, "summary": summary(&trial), "repairs": trial.repairs, "notes": notes })
+        );
     } else {
         println!("{}", summary(&trial));
+        for r in &trial.repairs {
+            println!("repaired: {r}");
+        }
         for n in &notes {
             println!("note: {n}");
         }
