@@ -9,8 +9,9 @@ mod common;
 use nalgebra::{DMatrix, DVector};
 use optimizer::filters::dense::{self, DenseKalman};
 use optimizer::filters::{
-    Baseline, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, Isa, PreparedInputs, Run,
-    SegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many, evaluate_many_with, trace,
+    Baseline, ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
+    Isa, PreparedInputs, Run, SegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many, evaluate_many_with,
+    trace,
 };
 use optimizer::inputs::FilterInputs;
 use optimizer::numeric::SeededRng;
@@ -46,6 +47,15 @@ fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -
         FilterKind::Complementary => FilterParams::Complementary {
             segments: (0..n)
                 .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(rng, 0.01, 3.0) })
+                .collect(),
+        },
+        FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
+            segments: (0..n)
+                .map(|_| ComplementaryPiSegment {
+                    kappa: rng.uniform_in(0.001, 1.0),
+                    ki: log_uniform(rng, 1e-4, 10.0),
+                    zeta: log_uniform(rng, 0.01, 3.0),
+                })
                 .collect(),
         },
     }
@@ -323,6 +333,92 @@ fn complementary_filter_matches_its_definition() {
             assert!((est - tr.estimate_deg[i][step]).abs() < 1e-9);
         }
     }
+}
+
+#[test]
+fn pi_complementary_filter_matches_its_definition() {
+    let inputs = common::synthetic_inputs(6, 3, 800);
+    let data = PreparedInputs::new(inputs.clone());
+    let segs = vec![
+        ComplementaryPiSegment { kappa: 0.05, ki: 0.5, zeta: 0.3 },
+        ComplementaryPiSegment { kappa: 0.2, ki: 5.0, zeta: 1.0 },
+        ComplementaryPiSegment { kappa: 1.0, ki: 0.01, zeta: 0.1 },
+    ];
+    let params = FilterParams::ComplementaryPi { segments: segs.clone() };
+    let tr = trace(&data, &params, &Conventions::default(), Run::cold(20, 800));
+    let t = inputs.dt;
+    for (i, s) in segs.iter().enumerate() {
+        // θ̂ follows the bias-corrected gyro increments; a reliable step moves it κ of the way
+        // to θa and the bias estimate by −kᵢ·T times the same difference.
+        let seg = &inputs.segments[i];
+        let (mut est, mut bias) = (seg.accel_angle_deg[20], 0.0);
+        for (step, k) in (20..800).enumerate() {
+            if k > 20 {
+                est += seg.integrated_deg[k] - seg.integrated_deg[k - 1] - t * bias;
+                if seg.reliability[k] <= s.zeta {
+                    let e = seg.accel_angle_deg[k] - est;
+                    est += s.kappa * e;
+                    bias -= s.ki * t * e;
+                }
+            }
+            assert!((est - tr.estimate_deg[i][step]).abs() < 1e-9, "segment {i} step {step}");
+        }
+    }
+}
+
+#[test]
+fn pi_complementary_filter_without_integral_gain_is_the_kappa_only_filter() {
+    let inputs = common::synthetic_inputs(8, 3, 700);
+    let data = PreparedInputs::new(inputs);
+    let mut rng = SeededRng::new(5, 0);
+    for _ in 0..5 {
+        let segs: Vec<ComplementarySegment> = (0..3)
+            .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(&mut rng, 0.01, 3.0) })
+            .collect();
+        // kᵢ so small that T·b̂ vanishes against Δ in f64.
+        let pi = FilterParams::ComplementaryPi {
+            segments: segs
+                .iter()
+                .map(|s| ComplementaryPiSegment { kappa: s.kappa, ki: 1e-300, zeta: s.zeta })
+                .collect(),
+        };
+        let run = Run { init: 30, score_start: 100, end: 700 };
+        let conv = Conventions::default();
+        assert_eq!(
+            evaluate(&data, &pi, &conv, run),
+            evaluate(&data, &FilterParams::Complementary { segments: segs }, &conv, run)
+        );
+    }
+}
+
+#[test]
+fn pi_complementary_filter_learns_a_gyro_bias_the_kappa_only_filter_cannot() {
+    let mut inputs = common::synthetic_inputs(12, 2, 6000);
+    // A constant 1 °/s bias on every gyro: Ω drifts by T per sample.
+    let dt = inputs.dt;
+    for seg in &mut inputs.segments {
+        for (k, w) in seg.integrated_deg.iter_mut().enumerate() {
+            *w += 1.0 * dt * k as f64;
+        }
+    }
+    let data = PreparedInputs::new(inputs);
+    let run = Run { init: 0, score_start: 3000, end: 6000 };
+    let conv = Conventions::default();
+    let kappa = 0.01;
+    let p = evaluate(
+        &data,
+        &FilterParams::ComplementaryPi { segments: vec![ComplementaryPiSegment { kappa, ki: 0.2, zeta: 100.0 }; 2] },
+        &conv,
+        run,
+    );
+    let k = evaluate(
+        &data,
+        &FilterParams::Complementary { segments: vec![ComplementarySegment { kappa, zeta: 100.0 }; 2] },
+        &conv,
+        run,
+    );
+    // The κ-only filter lags the drift by about bias·T/κ = 1 °/s · T / 0.01.
+    assert!(p.mean_rmse_deg < 0.8 * k.mean_rmse_deg, "PI {} vs κ-only {}", p.mean_rmse_deg, k.mean_rmse_deg);
 }
 
 #[test]

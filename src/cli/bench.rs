@@ -10,7 +10,9 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
-use optimizer::filters::{FilterKind, LANES, PreparedInputs, evaluate, evaluate_many, isa};
+use optimizer::filters::{
+    Baseline, FilterKind, LANES, PreparedInputs, evaluate, evaluate_baseline, evaluate_many, isa,
+};
 use optimizer::ga::Cancellation;
 use optimizer::numeric::SeededRng;
 use optimizer::study::{Study, StudyConfig};
@@ -35,7 +37,7 @@ fn target(kind: FilterKind) -> Option<f64> {
         FilterKind::Local => Some(120_000.0),
         FilterKind::Matricial => Some(100_000.0),
         FilterKind::Markovian => Some(20_000.0),
-        FilterKind::Complementary => None,
+        FilterKind::Complementary | FilterKind::ComplementaryPi => None,
     }
 }
 
@@ -59,8 +61,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     };
     let config = StudyConfig::default();
     let calibration = trial.calibration_names().into_iter().next().context("the trial has no calibration")?;
-    let study = Study::new(vec![trial], StudyConfig { calibrations: vec![calibration.clone()], ..config.clone() })
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let study = Study::new(
+        vec![trial],
+        StudyConfig { calibrations: vec![calibration.clone()], filters: FilterKind::ALL.to_vec(), ..config.clone() },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
     let window = study.layout(0).optimisation[0];
     let run = study.run_of(&window);
     let data: &PreparedInputs = study.prepared(0, &calibration);
@@ -92,11 +97,17 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             None => "no target".into(),
         };
         println!(
-            "{:<13} {:>10.0} evaluations/s ({verdict}; one vector at a time: {single:.0}/s)",
+            "{:<16} {:>10.0} evaluations/s ({verdict}; one vector at a time: {single:.0}/s)",
             kind.name(),
             batched
         );
     }
+    // The untuned vqf baseline: one run per window, no batching (nothing to tune).
+    let vqf = rate(args.seconds / 2.0, || {
+        std::hint::black_box(evaluate_baseline(data, Baseline::Vqf, run));
+        1
+    });
+    println!("{:<16} {vqf:>10.0} evaluations/s (baseline, 6-D quaternion filter; no target)", Baseline::Vqf.name());
     if args.study {
         let trial = study.trials[0].clone();
         let full = Study::new(vec![trial], StudyConfig { filters: FilterKind::KALMAN.to_vec(), ..config })

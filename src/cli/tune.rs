@@ -16,9 +16,11 @@ pub struct TuneArgs {
     /// Trial directories (several make a multi-trial study with trials as subjects).
     #[arg(required = true)]
     pub trial_dirs: Vec<PathBuf>,
-    /// Filters to tune, comma separated: local, matricial, markovian, complementary.
-    #[arg(long, value_delimiter = ',')]
-    pub filters: Option<Vec<FilterKind>>,
+    /// Filters to tune, comma separated: local, matricial, markovian, complementary,
+    /// complementary-pi; or `all` for every filter the trials support (the baselines
+    /// gyro-only, accel-only and vqf are always reported).
+    #[arg(long, value_delimiter = ',', value_parser = parse_filter)]
+    pub filters: Option<Vec<FilterChoice>>,
     /// Calibrations by name (file stem), comma separated; default all of the trial's.
     #[arg(long, value_delimiter = ',')]
     pub calibrations: Option<Vec<String>>,
@@ -52,6 +54,18 @@ pub struct TuneArgs {
     pub threads: Option<usize>,
 }
 
+/// One item of `--filters`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FilterChoice {
+    /// Every filter the trials support.
+    All,
+    One(FilterKind),
+}
+
+fn parse_filter(s: &str) -> Result<FilterChoice, String> {
+    if s == "all" { Ok(FilterChoice::All) } else { s.parse().map(FilterChoice::One) }
+}
+
 fn parse_init(s: &str) -> Result<Initialisation, String> {
     match s {
         "cold" => Ok(Initialisation::Cold),
@@ -78,7 +92,12 @@ pub fn config_from(args: &TuneArgs) -> anyhow::Result<StudyConfig> {
         None => StudyConfig::default(),
     };
     if let Some(f) = &args.filters {
-        config.filters = f.clone();
+        // `all` is every filter here; `run` drops those the trials cannot support.
+        config.filters = if f.contains(&FilterChoice::All) {
+            FilterKind::ALL.to_vec()
+        } else {
+            f.iter().filter_map(|c| if let FilterChoice::One(k) = c { Some(*k) } else { None }).collect()
+        };
     }
     if let Some(c) = &args.calibrations {
         config.calibrations = c.clone();
@@ -121,7 +140,10 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    let config = config_from(&args)?;
+    let mut config = config_from(&args)?;
+    if args.filters.as_ref().is_some_and(|f| f.contains(&FilterChoice::All)) {
+        config.filters.retain(|k| trials.iter().all(|t| k.supports(t.segments.len(), t.joints.len())));
+    }
     let study = match Study::new(trials, config) {
         Ok(s) => s,
         Err(e) => {

@@ -103,8 +103,10 @@ export const FILTER_LABELS = {
   matricial: "Matricial",
   markovian: "Markovian",
   complementary: "Complementary",
+  "complementary-pi": "Complementary PI",
   "gyro-only": "Gyro-only",
   "accel-only": "Accel-only",
+  vqf: "VQF",
 };
 
 export function label(method) {

@@ -82,7 +82,8 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
     let num = json!({"type": "number"});
     let int = json!({"type": "integer", "minimum": 0});
     let string = json!({"type": "string"});
-    let filter = json!({"type": "string", "enum": ["local", "matricial", "markovian", "complementary"]});
+    let filter =
+        json!({"type": "string", "enum": ["local", "matricial", "markovian", "complementary", "complementary-pi"]});
     vec![
         (
             "Problem",
@@ -138,7 +139,7 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
         (
             "ResultRow",
             object(
-                json!({"filter": {"type": "string", "description": "a filter or a baseline (gyro-only, accel-only)"},
+                json!({"filter": {"type": "string", "description": "a filter or a baseline (gyro-only, accel-only, vqf)"},
                        "calibration": string, "segment": {"type": "string", "description": "a segment or `mean`"},
                        "rmse_deg_mean": num, "rmse_deg_sd": num, "me_deg_mean": num, "accel_fraction_mean": num, "n": int}),
                 &["filter", "calibration", "segment", "rmse_deg_mean", "rmse_deg_sd", "me_deg_mean"],
@@ -157,7 +158,7 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
         (
             "BaselineRecord",
             object(
-                json!({"trial": string, "baseline": {"type": "string", "enum": ["gyro-only", "accel-only"]},
+                json!({"trial": string, "baseline": {"type": "string", "enum": ["gyro-only", "accel-only", "vqf"]},
                        "calibration": string, "val_start": int, "segment": string, "rmse_deg": num, "me_deg": num}),
                 &["baseline", "calibration", "val_start", "segment", "rmse_deg", "me_deg"],
                 "A baseline on one validation window and segment",

@@ -14,7 +14,7 @@ use crate::store::ParameterQuery;
 #[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
 pub struct ParametersQuery {
-    /// `local`, `matricial`, `markovian`, `complementary`.
+    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`.
     pub filter: Option<String>,
     /// Calibration name.
     pub calibration: Option<String>,

@@ -196,7 +196,9 @@ pub fn run(
                 }
             }
         }
-        FilterParams::Complementary { .. } => panic!("the dense reference covers the Kalman filters only"),
+        FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } => {
+            panic!("the dense reference covers the Kalman filters only")
+        }
     }
     out
 }

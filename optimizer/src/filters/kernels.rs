@@ -50,13 +50,20 @@ pub struct TraceBuffer {
 
 impl TraceBuffer {
     /// Make room for `run` over `segments` segments.
-    fn start(&mut self, segments: usize, run: &Run) {
+    pub(super) fn start(&mut self, segments: usize, run: &Run) {
         self.estimate_deg = vec![Vec::with_capacity(run.end - run.init); segments];
         self.accel_mask = Vec::with_capacity(run.end - run.init);
     }
 
     /// Record sample `k`: θ̂ = Ω + c + Δθ̂ for each segment (lane 0), and the update flags.
-    fn record(&mut self, data: &PreparedInputs, k: usize, c: &[f64], delta: impl Fn(usize) -> f64, accel_mask: u32) {
+    pub(super) fn record(
+        &mut self,
+        data: &PreparedInputs,
+        k: usize,
+        c: &[f64],
+        delta: impl Fn(usize) -> f64,
+        accel_mask: u32,
+    ) {
         for (i, est) in self.estimate_deg.iter_mut().enumerate() {
             est.push(data.inputs.segments[i].integrated_deg[k] + c[i] + delta(i));
         }
@@ -65,7 +72,7 @@ impl TraceBuffer {
 }
 
 /// Bit i set where lane 0 of `mask[i]` is 1.0.
-fn lane0_bits<const L: usize>(mask: &[[f64; L]]) -> u32 {
+pub(super) fn lane0_bits<const L: usize>(mask: &[[f64; L]]) -> u32 {
     mask.iter().enumerate().fold(0, |bits, (i, m)| bits | (u32::from(m[0] == 1.0) << i))
 }
 
@@ -142,17 +149,17 @@ impl<const L: usize> TwoState<L> {
 
 /// One segment's scores in `L` lanes.
 #[derive(Clone, Copy, Debug)]
-struct SegmentAcc<const L: usize> {
+pub(super) struct SegmentAcc<const L: usize> {
     sq: [f64; L],
     abs: [f64; L],
     used: [f64; L],
 }
 
 impl<const L: usize> SegmentAcc<L> {
-    const ZERO: Self = Self { sq: [0.0; L], abs: [0.0; L], used: [0.0; L] };
+    pub(super) const ZERO: Self = Self { sq: [0.0; L], abs: [0.0; L], used: [0.0; L] };
 
     #[inline(always)]
-    fn add(&mut self, base: f64, delta: &[f64; L], used: &[f64; L]) {
+    pub(super) fn add(&mut self, base: f64, delta: &[f64; L], used: &[f64; L]) {
         for l in 0..L {
             let err = base + delta[l];
             self.sq[l] += err * err;
@@ -162,7 +169,7 @@ impl<const L: usize> SegmentAcc<L> {
     }
 }
 
-fn into_scores<const L: usize>(acc: &[SegmentAcc<L>], any: [f64; L], scored: usize) -> LaneScores<L> {
+pub(super) fn into_scores<const L: usize>(acc: &[SegmentAcc<L>], any: [f64; L], scored: usize) -> LaneScores<L> {
     LaneScores {
         sum_sq: acc.iter().map(|a| a.sq).collect(),
         sum_abs: acc.iter().map(|a| a.abs).collect(),

@@ -1,25 +1,35 @@
 //! The filters of SPEC §6 — Local, Matricial and Markovian Kalman filters — the simple peer
 //! (a complementary filter) and the gyro-only and accelerometer-only baselines, with a
-//! textbook dense implementation ([`dense`]) the fast kernels are checked against.
+//! textbook dense implementation (`dense`, compiled only for tests and under the
+//! `dense-reference` feature) the fast kernels are checked against.
 //!
 //! Use [`PreparedInputs`] once per (trial, calibration), then [`evaluate`] one parameter
 //! vector, [`evaluate_many`] a batch (GA candidates; evaluated [`LANES`] at a time), or
 //! [`trace`] a run for plots.
 
+// The reference is test code: compiled for this crate's tests and, through the
+// `dense-reference` feature (enabled by the dev-dependency on this crate itself), for the
+// integration tests; never part of the API another crate builds against.
+pub(crate) mod complementary_pi;
+#[cfg(any(test, feature = "dense-reference"))]
 pub mod dense;
-pub mod kernels;
+// Crate-private: the lane types run AVX-512/AVX2 instructions from safe methods, which is
+// sound only because `run_with_isa` instantiates them after detecting the CPU's support.
+pub(crate) mod kernels;
 pub mod params;
 pub mod prepared;
-pub mod simd;
+pub(crate) mod simd;
+pub(crate) mod vqf;
 
 use std::sync::OnceLock;
 
 use kernels::{ComplementaryLanes, GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
 pub use params::{
-    ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, InitialCovariance, SegmentModel,
-    Unreliable,
+    ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
+    InitialCovariance, SegmentModel, Unreliable,
 };
 pub use prepared::{PreparedInputs, Run};
+pub use vqf::SegmentImu6;
 
 pub use crate::metrics::{Evaluation, SegmentScore};
 
@@ -35,15 +45,24 @@ pub enum Baseline {
     GyroOnly,
     /// θ̂ = θa: the accelerometer angle.
     AccelOnly,
+    /// VQF (Laidig & Seel 2023), 6-D, default parameters, started at the run's start, its
+    /// orientation projected to the sagittal angle (see `filters/vqf.rs`).
+    Vqf,
 }
 
 impl Baseline {
-    pub const ALL: [Baseline; 2] = [Baseline::GyroOnly, Baseline::AccelOnly];
+    pub const ALL: [Baseline; 3] = [Baseline::GyroOnly, Baseline::AccelOnly, Baseline::Vqf];
     pub fn name(self) -> &'static str {
         match self {
             Baseline::GyroOnly => "gyro-only",
             Baseline::AccelOnly => "accel-only",
+            Baseline::Vqf => "vqf",
         }
+    }
+
+    /// Whether `data` has what the baseline reads (`vqf` needs the 6-D signals).
+    pub fn supported(self, data: &PreparedInputs) -> bool {
+        self != Baseline::Vqf || data.imu6.is_some()
     }
 }
 
@@ -92,7 +111,13 @@ pub fn trace(data: &PreparedInputs, params: &FilterParams, conv: &Conventions, r
 }
 
 /// A baseline's estimate over `run` (the gyro angle is initialised at `run.init`).
+///
+/// # Panics
+/// When the baseline is not [`Baseline::supported`] by `data`.
 pub fn baseline_trace(data: &PreparedInputs, baseline: Baseline, run: Run) -> Vec<Vec<f64>> {
+    if baseline == Baseline::Vqf {
+        return vqf::sagittal_angles(data, run).expect("vqf needs the 6-D signals (check Baseline::supported)");
+    }
     let c = data.gyro_offsets(run.init);
     (0..data.segments)
         .map(|i| {
@@ -101,14 +126,21 @@ pub fn baseline_trace(data: &PreparedInputs, baseline: Baseline, run: Run) -> Ve
                 .map(|k| match baseline {
                     Baseline::GyroOnly => s.integrated_deg[k] + c[i],
                     Baseline::AccelOnly => s.accel_angle_deg[k],
+                    Baseline::Vqf => unreachable!("returned above"),
                 })
                 .collect()
         })
         .collect()
 }
 
-/// Score a baseline over `run`.
+/// Score a baseline over `run`. `vqf` uses its accelerometer at every step (accelerometer
+/// use 1).
+///
+/// # Panics
+/// When the baseline is not [`Baseline::supported`] by `data`.
 pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) -> Evaluation {
+    let vqf = (baseline == Baseline::Vqf)
+        .then(|| vqf::sagittal_angles(data, run).expect("vqf needs the 6-D signals (check Baseline::supported)"));
     let c = data.gyro_offsets(run.init);
     let n = data.segments;
     let scored = run.scored_len() as f64;
@@ -119,6 +151,10 @@ pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) ->
                 let err = match baseline {
                     Baseline::GyroOnly => data.e[k * n + i] + c[i],
                     Baseline::AccelOnly => data.d[k * n + i] + data.e[k * n + i],
+                    Baseline::Vqf => {
+                        vqf.as_ref().expect("computed above")[i][k - run.init]
+                            - data.inputs.segments[i].reference_deg[k]
+                    }
                 };
                 sq += err * err;
                 abs += err.abs();
@@ -126,11 +162,11 @@ pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) ->
             SegmentScore {
                 rmse_deg: (sq / scored).sqrt(),
                 me_deg: abs / scored,
-                accel_fraction: if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 },
+                accel_fraction: if baseline == Baseline::GyroOnly { 0.0 } else { 1.0 },
             }
         })
         .collect();
-    Evaluation::from_segments(segments, if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 })
+    Evaluation::from_segments(segments, if baseline == Baseline::GyroOnly { 0.0 } else { 1.0 })
 }
 
 fn to_evaluation<const L: usize>(
@@ -151,7 +187,7 @@ fn to_evaluation<const L: usize>(
     // the mean over segments (as the paper reports it). The cooperative filters are one
     // filter: the fraction of steps whose update used any accelerometer.
     let accel = match kind {
-        FilterKind::Local | FilterKind::Complementary => {
+        FilterKind::Local | FilterKind::Complementary | FilterKind::ComplementaryPi => {
             segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64
         }
         FilterKind::Matricial | FilterKind::Markovian => s.any_used[lane] / n,
@@ -164,6 +200,7 @@ enum BatchLanes<const L: usize> {
     Gated { joint: bool, lanes: GatedLanes<L> },
     Markovian(MarkovianLanes<L>),
     Complementary(ComplementaryLanes<L>),
+    ComplementaryPi(complementary_pi::ComplementaryPiLanes<L>),
 }
 
 fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
@@ -246,6 +283,17 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 zeta: per_segment(&|p, i| seg(p, i).zeta),
             })
         }
+        FilterKind::ComplementaryPi => {
+            let seg = |p: &FilterParams, i: usize| match p {
+                FilterParams::ComplementaryPi { segments } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::ComplementaryPi(complementary_pi::ComplementaryPiLanes {
+                kappa: per_segment(&|p, i| seg(p, i).kappa),
+                ki_t: per_segment(&|p, i| seg(p, i).ki * t),
+                zeta: per_segment(&|p, i| seg(p, i).zeta),
+            })
+        }
     }
 }
 
@@ -266,6 +314,7 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
         BatchLanes::Gated { joint: true, lanes } => kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
+        BatchLanes::ComplementaryPi(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
     }
 }
 

@@ -19,10 +19,22 @@ pub enum FilterKind {
     Markovian,
     /// The simple peer: a 1-D complementary filter per segment with the same ζ gating.
     Complementary,
+    /// The complementary filter with a gyro-bias integrator (a PI correction).
+    #[serde(rename = "complementary-pi")]
+    ComplementaryPi,
 }
 
 impl FilterKind {
-    pub const ALL: [FilterKind; 4] =
+    /// Every filter kftune has (`--filters all`).
+    pub const ALL: [FilterKind; 5] = [
+        FilterKind::Local,
+        FilterKind::Matricial,
+        FilterKind::Markovian,
+        FilterKind::Complementary,
+        FilterKind::ComplementaryPi,
+    ];
+    /// The filters a study tunes when it names none: the paper's three and its simple peer.
+    pub const DEFAULT: [FilterKind; 4] =
         [FilterKind::Local, FilterKind::Matricial, FilterKind::Markovian, FilterKind::Complementary];
     /// The three Kalman filters of the paper.
     pub const KALMAN: [FilterKind; 3] = [FilterKind::Local, FilterKind::Matricial, FilterKind::Markovian];
@@ -33,11 +45,18 @@ impl FilterKind {
             FilterKind::Matricial => "matricial",
             FilterKind::Markovian => "markovian",
             FilterKind::Complementary => "complementary",
+            FilterKind::ComplementaryPi => "complementary-pi",
         }
     }
 
+    /// Whether the filter can run on a trial with `segments` segments and `joints` joints
+    /// (the Markovian filter needs joints and at most `MARKOVIAN_MAX_SEGMENTS` segments).
+    pub fn supports(self, segments: usize, joints: usize) -> bool {
+        self != FilterKind::Markovian || (joints > 0 && segments <= super::kernels::MARKOVIAN_MAX_SEGMENTS)
+    }
+
     pub fn is_kalman(self) -> bool {
-        self != FilterKind::Complementary
+        !matches!(self, FilterKind::Complementary | FilterKind::ComplementaryPi)
     }
 }
 
@@ -50,10 +69,10 @@ impl std::fmt::Display for FilterKind {
 impl std::str::FromStr for FilterKind {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        FilterKind::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| format!("unknown filter {s:?}; expected one of local, matricial, markovian, complementary"))
+        FilterKind::ALL.into_iter().find(|k| k.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = FilterKind::ALL.iter().map(|k| k.name()).collect();
+            format!("unknown filter {s:?}; expected one of {}", names.join(", "))
+        })
     }
 }
 
@@ -91,6 +110,18 @@ pub struct ComplementarySegment {
     pub zeta: f64,
 }
 
+/// One segment of the complementary filter with a bias integrator.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComplementaryPiSegment {
+    /// κ ∈ (0, 1]: the proportional fraction of the accelerometer–estimate difference.
+    pub kappa: f64,
+    /// kᵢ, 1/s²: the integral gain; a reliable step changes the bias estimate by kᵢ·T·e.
+    pub ki: f64,
+    /// ζ, m/s².
+    pub zeta: f64,
+}
+
 /// A filter's tunable parameters. Segment and joint vectors follow the trial's order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "filter", rename_all = "lowercase", deny_unknown_fields)]
@@ -118,6 +149,10 @@ pub enum FilterParams {
     Complementary {
         segments: Vec<ComplementarySegment>,
     },
+    #[serde(rename = "complementary-pi")]
+    ComplementaryPi {
+        segments: Vec<ComplementaryPiSegment>,
+    },
 }
 
 impl FilterParams {
@@ -127,6 +162,7 @@ impl FilterParams {
             FilterParams::Matricial { .. } => FilterKind::Matricial,
             FilterParams::Markovian { .. } => FilterKind::Markovian,
             FilterParams::Complementary { .. } => FilterKind::Complementary,
+            FilterParams::ComplementaryPi { .. } => FilterKind::ComplementaryPi,
         }
     }
 
@@ -135,6 +171,7 @@ impl FilterParams {
             FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => segments.len(),
             FilterParams::Markovian { segments, .. } => segments.len(),
             FilterParams::Complementary { segments } => segments.len(),
+            FilterParams::ComplementaryPi { segments } => segments.len(),
         }
     }
 
@@ -144,7 +181,7 @@ impl FilterParams {
             FilterParams::Local { p_theta, .. }
             | FilterParams::Matricial { p_theta, .. }
             | FilterParams::Markovian { p_theta, .. } => *p_theta,
-            FilterParams::Complementary { .. } => None,
+            FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } => None,
         }
     }
 
@@ -200,6 +237,15 @@ impl FilterParams {
                     if !(s.kappa > 0.0 && s.kappa <= 1.0) {
                         return Err(format!("segments[{i}].kappa must be in (0, 1], found {}", s.kappa));
                     }
+                    positive(&format!("segments[{i}].zeta"), s.zeta)?;
+                }
+            }
+            FilterParams::ComplementaryPi { segments } => {
+                for (i, s) in segments.iter().enumerate() {
+                    if !(s.kappa > 0.0 && s.kappa <= 1.0) {
+                        return Err(format!("segments[{i}].kappa must be in (0, 1], found {}", s.kappa));
+                    }
+                    positive(&format!("segments[{i}].ki"), s.ki)?;
                     positive(&format!("segments[{i}].zeta"), s.zeta)?;
                 }
             }

@@ -35,6 +35,9 @@ pub struct PreparedInputs {
     pub je: Vec<f64>,
     /// Per joint: (proximal, distal, sign).
     pub joint_links: Vec<(usize, usize, f64)>,
+    /// Every segment's 6-D signals, for the `vqf` baseline (absent for inputs built from
+    /// sagittal signals only).
+    pub imu6: Option<Vec<super::vqf::SegmentImu6>>,
 }
 
 /// Which samples a filter run covers: it starts at `init` (x = 0, P = P₀, gyro angle
@@ -97,7 +100,29 @@ impl PreparedInputs {
             }
         }
         let joint_links = inputs.joints.iter().map(|j| (j.proximal, j.distal, j.sign)).collect();
-        Self { segments: n, joints: nj, len, dt: inputs.dt, d, e, rho, most_reliable, rho_min, je, joint_links, inputs }
+        Self {
+            segments: n,
+            joints: nj,
+            len,
+            dt: inputs.dt,
+            d,
+            e,
+            rho,
+            most_reliable,
+            rho_min,
+            je,
+            joint_links,
+            inputs,
+            imu6: None,
+        }
+    }
+
+    /// Attach the 6-D signals (one entry per segment) the `vqf` baseline needs.
+    pub fn with_imu6(mut self, imu6: Vec<super::vqf::SegmentImu6>) -> Self {
+        assert_eq!(imu6.len(), self.segments, "one 6-D signal set per segment");
+        assert!(imu6.iter().all(|s| s.acc.iter().chain(&s.gyr_deg_s).all(|v| v.len() == self.len)));
+        self.imu6 = Some(imu6);
+        self
     }
 
     /// The gyro offsets c = θ₀ − Ω[init] of every segment for a run initialised at `init`.

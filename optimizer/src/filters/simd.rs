@@ -7,6 +7,14 @@
 //! operation is a lane-wise IEEE add, subtract, multiply or divide, so all three give
 //! bit-identical results; the kernels are generic over the type and instantiated inside
 //! functions compiled for the matching instruction set (see `filters::run_with_isa`).
+//!
+//! The module is `pub(crate)` on purpose: the AVX types' methods are safe to call but execute
+//! AVX2/AVX-512 instructions, so they are sound only where the CPU's support was detected.
+//! Inside the crate that holds by construction — the only code naming `Avx2x8` or
+//! `Avx512x8` is `run_avx2`/`run_avx512`, reached from `run_with_isa` with an [`Isa`] that
+//! `filters::isa()` or `evaluate_many_with` checked — and nothing outside can name them.
+//!
+//! [`Isa`]: super::Isa
 
 /// Eight lanes of f64 with lane-wise IEEE arithmetic.
 pub trait Lanes8: Copy {

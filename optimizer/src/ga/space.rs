@@ -14,6 +14,7 @@
 //! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play. Tuning sometimes drives σ²e to the lower bound (the joint row as a hard constraint); lowering the bound to 1e-7 moved those values onto the new bound (0–3 per Markovian study), so this is a direction without an interior optimum, not a bound set too tight, and the flag stays |
 //! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
+//! | kᵢ (complementary-pi, s⁻², log) | 1e-6 … 1e2 | from a bias integrator that learns over hours to one that follows the bias within a second; the upper bound keeps the PI loop stable at any rate of 10 Hz or more (kᵢT² ≤ 1, see `filters/complementary_pi.rs`) |
 //!
 //! Tuned values within 1 % (in gene space) of a bound are checked by moving the bound out
 //! (a decade, or a tenth of a linear range): if the training cost drops by more than 0.1 %
@@ -23,7 +24,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::filters::{ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel};
+use crate::filters::{
+    ComplementaryPiSegment, ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel,
+};
 
 /// How a gene maps onto a parameter between its bounds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -124,6 +127,8 @@ pub struct Bounds {
     pub sigma2_e: (f64, f64),
     pub p_theta: (f64, f64),
     pub kappa: (f64, f64),
+    /// kᵢ of the complementary filter with a bias integrator, s⁻².
+    pub ki: (f64, f64),
 }
 
 impl Default for Bounds {
@@ -138,6 +143,7 @@ impl Default for Bounds {
             sigma2_e: (1e-5, 1e2),
             p_theta: (1e-3, 1e3),
             kappa: (1e-4, 1.0),
+            ki: (1e-6, 1e2),
         }
     }
 }
@@ -155,6 +161,7 @@ impl Bounds {
             ("sigma2_e", self.sigma2_e, true),
             ("p_theta", self.p_theta, true),
             ("kappa", self.kappa, true),
+            ("ki", self.ki, true),
         ];
         for (name, (lo, hi), log) in all {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
@@ -214,6 +221,13 @@ impl FilterSpace {
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
                 }
             }
+            FilterKind::ComplementaryPi => {
+                for s in segments {
+                    p.push(def(format!("{s}.kappa"), bounds.kappa, Scale::Log));
+                    p.push(def(format!("{s}.ki"), bounds.ki, Scale::Log));
+                    p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
+                }
+            }
         }
         let tune_p_theta = tune_p_theta && kind.is_kalman();
         if tune_p_theta {
@@ -263,6 +277,11 @@ impl FilterSpace {
             FilterKind::Complementary => FilterParams::Complementary {
                 segments: (0..n).map(|i| ComplementarySegment { kappa: v[2 * i], zeta: v[2 * i + 1] }).collect(),
             },
+            FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
+                segments: (0..n)
+                    .map(|i| ComplementaryPiSegment { kappa: v[3 * i], ki: v[3 * i + 1], zeta: v[3 * i + 2] })
+                    .collect(),
+            },
         }
     }
 
@@ -288,6 +307,11 @@ impl FilterSpace {
             FilterParams::Complementary { segments } => {
                 for s in segments {
                     values.extend([s.kappa, s.zeta]);
+                }
+            }
+            FilterParams::ComplementaryPi { segments } => {
+                for s in segments {
+                    values.extend([s.kappa, s.ki, s.zeta]);
                 }
             }
         }

@@ -63,7 +63,7 @@ pub struct StudyConfig {
 impl Default for StudyConfig {
     fn default() -> Self {
         Self {
-            filters: FilterKind::ALL.to_vec(),
+            filters: FilterKind::DEFAULT.to_vec(),
             calibrations: Vec::new(),
             seed: 1,
             ga: GaConfig::default(),

@@ -26,7 +26,7 @@ pub use result::{
 };
 
 use crate::calibration::physical_signals;
-use crate::filters::{Baseline, FilterKind, PreparedInputs, Run, evaluate, evaluate_baseline};
+use crate::filters::{Baseline, FilterKind, PreparedInputs, Run, SegmentImu6, evaluate, evaluate_baseline};
 use crate::ga::{Cancellation, Control, FilterProblem, FilterSpace, GaState, GeneticAlgorithm, Observer, StopReason};
 use crate::inputs::FilterInputs;
 use crate::numeric::SeededRng;
@@ -173,7 +173,8 @@ impl Study {
                     Ok(physical) => {
                         prepared.insert(
                             (t, c.clone()),
-                            PreparedInputs::new(FilterInputs::new(trial, &physical, input_config)),
+                            PreparedInputs::new(FilterInputs::new(trial, &physical, input_config))
+                                .with_imu6(SegmentImu6::of_trial(trial, &physical)),
                         );
                     }
                     Err(ps) => {
@@ -407,7 +408,7 @@ impl Study {
     pub fn baselines(&self, trial: usize, calibration: &str) -> Vec<(Baseline, usize, crate::metrics::Evaluation)> {
         let data = self.prepared(trial, calibration);
         let mut out = Vec::new();
-        for b in Baseline::ALL {
+        for b in Baseline::ALL.into_iter().filter(|b| b.supported(data)) {
             for (v, w) in self.layouts[trial].validation.iter().enumerate() {
                 out.push((b, v, evaluate_baseline(data, b, self.run_of(w))));
             }

@@ -83,7 +83,7 @@ pub struct BaselineRecord {
 /// `"mean"` for the mean over segments, whose `accel_fraction_mean` is the filter-level use).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ResultRow {
-    /// A filter name or a baseline name (`gyro-only`, `accel-only`).
+    /// A filter name or a baseline name (`gyro-only`, `accel-only`, `vqf`).
     pub filter: String,
     pub calibration: String,
     pub segment: String,

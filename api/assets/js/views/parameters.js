@@ -6,7 +6,7 @@
 import { get } from "../api.js";
 import { choiceForm, h, fmt, fmtParam, label, selectField } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi"];
 const COLUMNS = [
   ["sigma2_g", "σ²g (deg²/s)"],
   ["sigma2_bg", "σ²bg (deg²/s³)"],
@@ -14,6 +14,7 @@ const COLUMNS = [
   ["sigma2_a", "σ²a (deg²)"],
   ["zeta", "ζ (m/s²)"],
   ["kappa", "κ"],
+  ["ki", "kᵢ (1/s²)"],
 ];
 
 /** The tab of one study. */

@@ -4,7 +4,7 @@
 import { followEvents, get, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
 
 export async function render(root, _match, ctx) {
@@ -153,7 +153,7 @@ function newStudyForm(trials, ctx, onCreated) {
       },
     },
     h("label", {}, "Trial", trialSelect),
-    h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f) => h("label", {}, h("input", { type: "checkbox", name: "filters", value: f, checked: f !== "complementary" }), label(f)))),
+    h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f) => h("label", {}, h("input", { type: "checkbox", name: "filters", value: f, checked: !f.startsWith("complementary") }), label(f)))),
     calibrations,
     number("population", 60, 4),
     number("generations", 60, 1),

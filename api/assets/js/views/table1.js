@@ -37,7 +37,7 @@ function table(t) {
     if (last && last.method === c.method) last.span += 1;
     else methods.push({ method: c.method, span: 1 });
   }
-  const isBaseline = (m) => m === "gyro-only" || m === "accel-only";
+  const isBaseline = (m) => m === "gyro-only" || m === "accel-only" || m === "vqf";
   const thead = h(
     "thead",
     {},
