@@ -10,8 +10,8 @@ use nalgebra::{DMatrix, DVector};
 use optimizer::filters::dense::{self, DenseKalman};
 use optimizer::filters::{
     Baseline, ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
-    Isa, PreparedInputs, Run, SegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many, evaluate_many_with,
-    trace,
+    Isa, PreparedInputs, Run, SegmentModel, SoftSegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many,
+    evaluate_many_with, trace,
 };
 use optimizer::inputs::FilterInputs;
 use optimizer::numeric::SeededRng;
@@ -48,6 +48,16 @@ fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -
             segments: (0..n)
                 .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(rng, 0.01, 3.0) })
                 .collect(),
+        },
+        FilterKind::Soft => FilterParams::Soft {
+            segments: (0..n)
+                .map(|_| SoftSegmentModel {
+                    model: random_model(rng),
+                    rho0: log_uniform(rng, 0.01, 10.0),
+                    omega0: log_uniform(rng, 1.0, 1000.0),
+                })
+                .collect(),
+            p_theta: None,
         },
         FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
             segments: (0..n)
@@ -419,6 +429,67 @@ fn pi_complementary_filter_learns_a_gyro_bias_the_kappa_only_filter_cannot() {
     );
     // The κ-only filter lags the drift by about bias·T/κ = 1 °/s · T / 0.01.
     assert!(p.mean_rmse_deg < 0.8 * k.mean_rmse_deg, "PI {} vs κ-only {}", p.mean_rmse_deg, k.mean_rmse_deg);
+}
+
+#[test]
+fn soft_filter_matches_the_dense_reference_with_its_time_varying_r() {
+    let inputs = common::synthetic_inputs(13, 3, 900);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(21, 0);
+    let conv = Conventions::default();
+    let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    for _ in 0..4 {
+        let params = random_params(FilterKind::Soft, &mut rng, &inputs);
+        let FilterParams::Soft { segments, .. } = &params else { unreachable!("random Soft parameters") };
+        let (init, end) = (40, 900);
+        let tr = trace(&data, &params, &conv, Run::cold(init, end));
+        for (i, s) in segments.iter().enumerate() {
+            // The textbook filter, one segment, R = σ²a(1 + (ρ/ρ₀)² + (ω/ω₀)²) at every step.
+            let mut kf = DenseKalman::for_segments(&[s.model], inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+            let theta_g = inputs.gyro_angle_deg(i, init, end);
+            let seg = &inputs.segments[i];
+            for k in init..end {
+                if k > init {
+                    kf.predict();
+                    let r = s.model.sigma2_a
+                        * (1.0 + (seg.reliability[k] / s.rho0).powi(2) + (seg.rate_deg_s[k] / s.omega0).powi(2));
+                    let z = DVector::from_element(1, seg.accel_angle_deg[k] - theta_g[k - init]);
+                    kf.update(&h, &z, &DVector::from_element(1, r));
+                }
+                let dense = theta_g[k - init] + kf.x[0];
+                let fast = tr.estimate_deg[i][k - init];
+                assert!((dense - fast).abs() < 1e-9, "segment {i} sample {k}: dense {dense}, kernel {fast}");
+            }
+        }
+        // Every step after the first (a cold run scores its first sample, which has no update).
+        let expected = (end - init - 1) as f64 / (end - init) as f64;
+        assert!((tr.evaluation.accel_fraction - expected).abs() < 1e-12, "soft uses every accelerometer sample");
+    }
+}
+
+#[test]
+fn soft_filter_without_its_terms_is_the_ungated_local_filter() {
+    let inputs = common::synthetic_inputs(14, 4, 800);
+    let data = PreparedInputs::new(inputs);
+    let mut rng = SeededRng::new(3, 0);
+    let conv = Conventions::default();
+    for _ in 0..4 {
+        let models: Vec<SegmentModel> = (0..4).map(|_| random_model(&mut rng)).collect();
+        let soft = FilterParams::Soft {
+            segments: models.iter().map(|&model| SoftSegmentModel { model, rho0: 1e200, omega0: 1e200 }).collect(),
+            p_theta: None,
+        };
+        let local = FilterParams::Local {
+            segments: models.iter().map(|&model| GatedSegmentModel { model, zeta: f64::MAX }).collect(),
+            p_theta: None,
+        };
+        let run = Run { init: 20, score_start: 100, end: 800 };
+        let (a, b) = (evaluate(&data, &soft, &conv, run), evaluate(&data, &local, &conv, run));
+        assert_eq!(
+            a.segments.iter().map(|s| s.rmse_deg).collect::<Vec<_>>(),
+            b.segments.iter().map(|s| s.rmse_deg).collect::<Vec<_>>()
+        );
+    }
 }
 
 #[test]

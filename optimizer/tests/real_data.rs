@@ -16,7 +16,7 @@ mod common;
 use common::real::{self, BroadTrial, GaitmapFoot, GaitmapWalk, Loaded, Side, Stride};
 use optimizer::filters::{
     Baseline, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, PreparedInputs, Run,
-    SegmentModel, evaluate, evaluate_baseline,
+    SegmentImu6, SegmentModel, evaluate, evaluate_baseline,
 };
 use optimizer::ga::space::Bounds;
 use optimizer::ga::{Cancellation, FilterProblem, FilterSpace, GaConfig, GeneticAlgorithm, NoObserver};
@@ -163,6 +163,8 @@ struct Comparison {
     complementary: f64,
     gyro_only: f64,
     accel_only: f64,
+    /// The untuned vqf baseline (6-D VQF, default parameters, started at the run's start).
+    vqf: f64,
     /// Fraction of scored samples whose Local update used the accelerometer.
     local_accel_fraction: f64,
     samples: usize,
@@ -177,6 +179,7 @@ impl Comparison {
             complementary: evaluate(data, &model.complementary(), &conv, run).mean_rmse_deg,
             gyro_only: evaluate_baseline(data, Baseline::GyroOnly, run).mean_rmse_deg,
             accel_only: evaluate_baseline(data, Baseline::AccelOnly, run).mean_rmse_deg,
+            vqf: evaluate_baseline(data, Baseline::Vqf, run).mean_rmse_deg,
             local_accel_fraction: local.accel_fraction,
             samples: run.scored_len(),
         }
@@ -193,6 +196,7 @@ impl Comparison {
             complementary: pool(|c| c.complementary),
             gyro_only: pool(|c| c.gyro_only),
             accel_only: pool(|c| c.accel_only),
+            vqf: pool(|c| c.vqf),
             local_accel_fraction: parts.iter().map(|p| p.local_accel_fraction * p.samples as f64).sum::<f64>()
                 / n as f64,
             samples: n,
@@ -202,12 +206,13 @@ impl Comparison {
     fn print(&self, label: &str, rate_hz: f64) {
         println!(
             "  {label:<44} {:>6.1} s   local {:>6.2}   complementary {:>6.2}   gyro-only {:>6.2}   accel-only {:>6.2}   \
-             (local accel use {:>4.1} %)",
+             vqf {:>6.2}   (local accel use {:>4.1} %)",
             self.samples as f64 / rate_hz,
             self.local,
             self.complementary,
             self.gyro_only,
             self.accel_only,
+            self.vqf,
             100.0 * self.local_accel_fraction
         );
     }
@@ -400,9 +405,11 @@ impl FootSetup {
             }],
             joints: vec![],
         };
+        // The 6-D signals for the vqf baseline, mapped by the same axes.
+        let imu6 = SegmentImu6 { acc: foot.acc.clone(), gyr_deg_s: foot.gyr.clone(), mapping: *mapping };
         Self {
             side: foot.side,
-            data: PreparedInputs::new(inputs),
+            data: PreparedInputs::new(inputs).with_imu6(vec![imu6]),
             marker_pitch_deg,
             mounting_offset_deg,
             mounting_offset_sd_deg: std_dev(&start_offsets),
@@ -577,6 +584,7 @@ fn gaitmap_per_stride_runs() {
             complementary: med(|c| c.complementary),
             gyro_only: med(|c| c.gyro_only),
             accel_only: med(|c| c.accel_only),
+            vqf: med(|c| c.vqf),
             local_accel_fraction: med(|c| c.local_accel_fraction),
             samples: per_stride.iter().map(|c| c.samples).sum(),
         };
@@ -670,13 +678,14 @@ fn gaitmap_parameter_sensitivity_and_ga_validation() {
             let (physical, tuned) =
                 (Comparison::measure(&foot.data, &base, run), Comparison::measure(&foot.data, &tuned, run));
             println!(
-                "    validation, {} bout {}: physical {:.2}, tuned {:.2} (gyro-only {:.2}, accel-only {:.2})",
+                "    validation, {} bout {}: physical {:.2}, tuned {:.2} (gyro-only {:.2}, accel-only {:.2}, vqf {:.2})",
                 foot.side.name(),
                 b + 1,
                 physical.local,
                 tuned.local,
                 tuned.gyro_only,
-                tuned.accel_only
+                tuned.accel_only,
+                tuned.vqf
             );
             tuned.assert_local_beats_baselines(&format!("tuned, {} bout {}", foot.side.name(), b + 1));
         }
@@ -841,9 +850,15 @@ impl BroadSetup {
             inputs.segments[0].accel_angle_deg.iter().chain(&inputs.segments[0].reference_deg).all(|v| v.is_finite()),
             "no NaN reaches the filter inputs"
         );
+        // The 6-D signals for the vqf baseline: the same rest-calibrated gyro on all axes.
+        let imu6 = SegmentImu6 {
+            acc: std::array::from_fn(|a| trial.acc[a][first..first + n].to_vec()),
+            gyr_deg_s: std::array::from_fn(|a| gyr_deg[a].iter().map(|w| w - gyro_bias_deg_s[a]).collect()),
+            mapping: BROAD_MAPPING,
+        };
         Self {
             rate_hz,
-            data: PreparedInputs::new(inputs),
+            data: PreparedInputs::new(inputs).with_imu6(vec![imu6]),
             first,
             still_start,
             still_end,
@@ -980,8 +995,8 @@ fn broad_parameter_sensitivity_and_ga_validation() {
     for (name, r) in [("training half", train), ("validation half", validation)] {
         let (physical, tuned) = (Comparison::measure(&b.data, &base, r), Comparison::measure(&b.data, &tuned, r));
         println!(
-            "    {name}: physical {:.2}, tuned {:.2} (gyro-only {:.2}, accel-only {:.2})",
-            physical.local, tuned.local, tuned.gyro_only, tuned.accel_only
+            "    {name}: physical {:.2}, tuned {:.2} (gyro-only {:.2}, accel-only {:.2}, vqf {:.2})",
+            physical.local, tuned.local, tuned.gyro_only, tuned.accel_only, tuned.vqf
         );
         tuned.assert_local_beats_baselines(&format!("tuned, {name}"));
     }

@@ -104,6 +104,7 @@ export const FILTER_LABELS = {
   markovian: "Markovian",
   complementary: "Complementary",
   "complementary-pi": "Complementary PI",
+  soft: "Soft",
   "gyro-only": "Gyro-only",
   "accel-only": "Accel-only",
   vqf: "VQF",

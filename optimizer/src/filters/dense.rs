@@ -196,7 +196,7 @@ pub fn run(
                 }
             }
         }
-        FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } => {
+        FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } | FilterParams::Soft { .. } => {
             panic!("the dense reference covers the Kalman filters only")
         }
     }

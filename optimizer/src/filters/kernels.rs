@@ -102,18 +102,18 @@ pub struct GatedLanes<const L: usize> {
 
 /// One segment's 2-state filter in `L` lanes: x = [Δθ, Δb], P as its three distinct entries.
 #[derive(Clone, Copy, Debug)]
-struct TwoState<const L: usize> {
-    xt: [f64; L],
-    xb: [f64; L],
-    p00: [f64; L],
-    p01: [f64; L],
-    p11: [f64; L],
+pub(super) struct TwoState<const L: usize> {
+    pub(super) xt: [f64; L],
+    pub(super) xb: [f64; L],
+    pub(super) p00: [f64; L],
+    pub(super) p01: [f64; L],
+    pub(super) p11: [f64; L],
 }
 
 impl<const L: usize> TwoState<L> {
     /// x = F x, P = F P Fᵀ + T·Q with F = [[1, T], [0, a]].
     #[inline(always)]
-    fn predict(&mut self, pr: &GatedSegmentLanes<L>, t: f64) {
+    pub(super) fn predict(&mut self, pr: &GatedSegmentLanes<L>, t: f64) {
         for l in 0..L {
             self.xt[l] += t * self.xb[l];
             self.xb[l] *= pr.a[l];
@@ -130,7 +130,7 @@ impl<const L: usize> TwoState<L> {
     /// P⁺ = P − P Hᵀ H P / S, written p00·(r/S), p01·(r/S), p11 − p01²/S so the diagonal
     /// stays positive.
     #[inline(always)]
-    fn update(&mut self, r: &[f64; L], z_base: f64, measured: &[f64; L], apply: &[f64; L]) {
+    pub(super) fn update(&mut self, r: &[f64; L], z_base: f64, measured: &[f64; L], apply: &[f64; L]) {
         for l in 0..L {
             let inv = 1.0 / (self.p00[l] + r[l]);
             let g = apply[l] * inv;

@@ -13,6 +13,7 @@
 pub(crate) mod complementary_pi;
 #[cfg(any(test, feature = "dense-reference"))]
 pub mod dense;
+pub(crate) mod soft;
 // Crate-private: the lane types run AVX-512/AVX2 instructions from safe methods, which is
 // sound only because `run_with_isa` instantiates them after detecting the CPU's support.
 pub(crate) mod kernels;
@@ -26,7 +27,7 @@ use std::sync::OnceLock;
 use kernels::{ComplementaryLanes, GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
 pub use params::{
     ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
-    InitialCovariance, SegmentModel, Unreliable,
+    InitialCovariance, SegmentModel, SoftSegmentModel, Unreliable,
 };
 pub use prepared::{PreparedInputs, Run};
 pub use vqf::SegmentImu6;
@@ -187,7 +188,7 @@ fn to_evaluation<const L: usize>(
     // the mean over segments (as the paper reports it). The cooperative filters are one
     // filter: the fraction of steps whose update used any accelerometer.
     let accel = match kind {
-        FilterKind::Local | FilterKind::Complementary | FilterKind::ComplementaryPi => {
+        FilterKind::Local | FilterKind::Complementary | FilterKind::ComplementaryPi | FilterKind::Soft => {
             segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64
         }
         FilterKind::Matricial | FilterKind::Markovian => s.any_used[lane] / n,
@@ -201,6 +202,7 @@ enum BatchLanes<const L: usize> {
     Markovian(MarkovianLanes<L>),
     Complementary(ComplementaryLanes<L>),
     ComplementaryPi(complementary_pi::ComplementaryPiLanes<L>),
+    Soft(soft::SoftLanes<L>),
 }
 
 fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
@@ -294,6 +296,32 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 zeta: per_segment(&|p, i| seg(p, i).zeta),
             })
         }
+        FilterKind::Soft => {
+            let seg = |p: &FilterParams, i: usize| match p {
+                FilterParams::Soft { segments, .. } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::Soft(soft::SoftLanes {
+                segments: (0..n)
+                    .map(|i| {
+                        let lane_of = |f: &dyn Fn(SegmentModel) -> f64| -> [f64; L] {
+                            std::array::from_fn(|l| f(seg(lane(l), i).model))
+                        };
+                        kernels::GatedSegmentLanes {
+                            qg: lane_of(&|m| t * m.sigma2_g),
+                            qb: lane_of(&|m| t * m.sigma2_bg),
+                            a: lane_of(&|m| 1.0 - t / m.tau_g),
+                            r: lane_of(&|m| m.sigma2_a),
+                            zeta: [f64::INFINITY; L],
+                        }
+                    })
+                    .collect(),
+                inv_rho0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).rho0 * seg(p, i).rho0)),
+                inv_omega0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).omega0 * seg(p, i).omega0)),
+                p_theta,
+                p_b,
+            })
+        }
     }
 }
 
@@ -315,6 +343,7 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
         BatchLanes::ComplementaryPi(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
+        BatchLanes::Soft(lanes) => soft::soft::<L>(data, lanes, run, trace),
     }
 }
 

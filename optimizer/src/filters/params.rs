@@ -22,16 +22,19 @@ pub enum FilterKind {
     /// The complementary filter with a gyro-bias integrator (a PI correction).
     #[serde(rename = "complementary-pi")]
     ComplementaryPi,
+    /// The Local filter with soft accelerometer gating: R grows with ρ and the angular rate.
+    Soft,
 }
 
 impl FilterKind {
     /// Every filter kftune has (`--filters all`).
-    pub const ALL: [FilterKind; 5] = [
+    pub const ALL: [FilterKind; 6] = [
         FilterKind::Local,
         FilterKind::Matricial,
         FilterKind::Markovian,
         FilterKind::Complementary,
         FilterKind::ComplementaryPi,
+        FilterKind::Soft,
     ];
     /// The filters a study tunes when it names none: the paper's three and its simple peer.
     pub const DEFAULT: [FilterKind; 4] =
@@ -46,6 +49,7 @@ impl FilterKind {
             FilterKind::Markovian => "markovian",
             FilterKind::Complementary => "complementary",
             FilterKind::ComplementaryPi => "complementary-pi",
+            FilterKind::Soft => "soft",
         }
     }
 
@@ -122,6 +126,18 @@ pub struct ComplementaryPiSegment {
     pub zeta: f64,
 }
 
+/// One segment of the `soft` filter: the Local model and the two scales of its soft gating.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SoftSegmentModel {
+    #[serde(flatten)]
+    pub model: SegmentModel,
+    /// ρ₀, m/s²: R doubles when ρ reaches ρ₀.
+    pub rho0: f64,
+    /// ω₀, deg/s: R doubles when the sagittal rate reaches ω₀.
+    pub omega0: f64,
+}
+
 /// A filter's tunable parameters. Segment and joint vectors follow the trial's order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "filter", rename_all = "lowercase", deny_unknown_fields)]
@@ -153,6 +169,11 @@ pub enum FilterParams {
     ComplementaryPi {
         segments: Vec<ComplementaryPiSegment>,
     },
+    Soft {
+        segments: Vec<SoftSegmentModel>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
 }
 
 impl FilterParams {
@@ -163,6 +184,7 @@ impl FilterParams {
             FilterParams::Markovian { .. } => FilterKind::Markovian,
             FilterParams::Complementary { .. } => FilterKind::Complementary,
             FilterParams::ComplementaryPi { .. } => FilterKind::ComplementaryPi,
+            FilterParams::Soft { .. } => FilterKind::Soft,
         }
     }
 
@@ -172,6 +194,7 @@ impl FilterParams {
             FilterParams::Markovian { segments, .. } => segments.len(),
             FilterParams::Complementary { segments } => segments.len(),
             FilterParams::ComplementaryPi { segments } => segments.len(),
+            FilterParams::Soft { segments, .. } => segments.len(),
         }
     }
 
@@ -180,7 +203,8 @@ impl FilterParams {
         match self {
             FilterParams::Local { p_theta, .. }
             | FilterParams::Matricial { p_theta, .. }
-            | FilterParams::Markovian { p_theta, .. } => *p_theta,
+            | FilterParams::Markovian { p_theta, .. }
+            | FilterParams::Soft { p_theta, .. } => *p_theta,
             FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } => None,
         }
     }
@@ -247,6 +271,13 @@ impl FilterParams {
                     }
                     positive(&format!("segments[{i}].ki"), s.ki)?;
                     positive(&format!("segments[{i}].zeta"), s.zeta)?;
+                }
+            }
+            FilterParams::Soft { segments, .. } => {
+                for (i, s) in segments.iter().enumerate() {
+                    check_model(i, &s.model)?;
+                    positive(&format!("segments[{i}].rho0"), s.rho0)?;
+                    positive(&format!("segments[{i}].omega0"), s.omega0)?;
                 }
             }
         }

@@ -14,6 +14,8 @@
 //! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play. Tuning sometimes drives σ²e to the lower bound (the joint row as a hard constraint); lowering the bound to 1e-7 moved those values onto the new bound (0–3 per Markovian study), so this is a direction without an interior optimum, not a bound set too tight, and the flag stays |
 //! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
+//! | ρ₀ (soft, m/s², log) | 1e-3 … 1e2 | from a variance that grows a millionfold at ρ = 1 m/s² (a hard gate) to no ρ term (ρ is below 20 m/s² in gait) |
+//! | ω₀ (soft, deg/s, log) | 1e-1 … 1e4 | from a rate term that dominates at any motion to none (gait rates are below 600 deg/s) |
 //! | kᵢ (complementary-pi, s⁻², log) | 1e-6 … 1e2 | from a bias integrator that learns over hours to one that follows the bias within a second; the upper bound keeps the PI loop stable at any rate of 10 Hz or more (kᵢT² ≤ 1, see `filters/complementary_pi.rs`) |
 //!
 //! Tuned values within 1 % (in gene space) of a bound are checked by moving the bound out
@@ -26,6 +28,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::filters::{
     ComplementaryPiSegment, ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel,
+    SoftSegmentModel,
 };
 
 /// How a gene maps onto a parameter between its bounds.
@@ -129,6 +132,10 @@ pub struct Bounds {
     pub kappa: (f64, f64),
     /// kᵢ of the complementary filter with a bias integrator, s⁻².
     pub ki: (f64, f64),
+    /// ρ₀ of the soft filter, m/s².
+    pub rho0: (f64, f64),
+    /// ω₀ of the soft filter, deg/s.
+    pub omega0: (f64, f64),
 }
 
 impl Default for Bounds {
@@ -144,6 +151,8 @@ impl Default for Bounds {
             p_theta: (1e-3, 1e3),
             kappa: (1e-4, 1.0),
             ki: (1e-6, 1e2),
+            rho0: (1e-3, 1e2),
+            omega0: (1e-1, 1e4),
         }
     }
 }
@@ -162,6 +171,8 @@ impl Bounds {
             ("p_theta", self.p_theta, true),
             ("kappa", self.kappa, true),
             ("ki", self.ki, true),
+            ("rho0", self.rho0, true),
+            ("omega0", self.omega0, true),
         ];
         for (name, (lo, hi), log) in all {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
@@ -221,6 +232,13 @@ impl FilterSpace {
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
                 }
             }
+            FilterKind::Soft => {
+                for s in segments {
+                    kalman_model(&mut p, s);
+                    p.push(def(format!("{s}.rho0"), bounds.rho0, Scale::Log));
+                    p.push(def(format!("{s}.omega0"), bounds.omega0, Scale::Log));
+                }
+            }
             FilterKind::ComplementaryPi => {
                 for s in segments {
                     p.push(def(format!("{s}.kappa"), bounds.kappa, Scale::Log));
@@ -277,6 +295,12 @@ impl FilterSpace {
             FilterKind::Complementary => FilterParams::Complementary {
                 segments: (0..n).map(|i| ComplementarySegment { kappa: v[2 * i], zeta: v[2 * i + 1] }).collect(),
             },
+            FilterKind::Soft => FilterParams::Soft {
+                segments: (0..n)
+                    .map(|i| SoftSegmentModel { model: model(6 * i), rho0: v[6 * i + 4], omega0: v[6 * i + 5] })
+                    .collect(),
+                p_theta,
+            },
             FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
                 segments: (0..n)
                     .map(|i| ComplementaryPiSegment { kappa: v[3 * i], ki: v[3 * i + 1], zeta: v[3 * i + 2] })
@@ -312,6 +336,12 @@ impl FilterSpace {
             FilterParams::ComplementaryPi { segments } => {
                 for s in segments {
                     values.extend([s.kappa, s.ki, s.zeta]);
+                }
+            }
+            FilterParams::Soft { segments, .. } => {
+                for s in segments {
+                    push_model(&mut values, &s.model);
+                    values.extend([s.rho0, s.omega0]);
                 }
             }
         }

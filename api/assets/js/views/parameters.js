@@ -6,7 +6,7 @@
 import { get } from "../api.js";
 import { choiceForm, h, fmt, fmtParam, label, selectField } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft"];
 const COLUMNS = [
   ["sigma2_g", "σ²g (deg²/s)"],
   ["sigma2_bg", "σ²bg (deg²/s³)"],
@@ -15,6 +15,8 @@ const COLUMNS = [
   ["zeta", "ζ (m/s²)"],
   ["kappa", "κ"],
   ["ki", "kᵢ (1/s²)"],
+  ["rho0", "ρ₀ (m/s²)"],
+  ["omega0", "ω₀ (deg/s)"],
 ];
 
 /** The tab of one study. */
