@@ -98,7 +98,7 @@ async fn a_study_by_api_gives_the_cli_numbers() {
     assert_eq!(n, trace["end"].as_u64().unwrap() as usize - trace["first_sample"].as_u64().unwrap() as usize);
     let seg = &trace["segments"][0];
     assert_eq!(seg["segment"], "shank");
-    for key in ["reference_deg", "estimate_deg", "gyro_only_deg", "accel_only_deg", "accel_update"] {
+    for key in ["reference_deg", "estimate_deg", "gyro_only_deg", "accel_only_deg", "vqf_deg", "accel_update"] {
         assert_eq!(seg[key].as_array().unwrap().len(), n, "{key}");
     }
     // The trace's score is the stored validation's.

@@ -10,8 +10,9 @@ use optimizer::trial::import::{ImportOptions, import_dir};
 fn filters(c: &mut Criterion) {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk");
     let trial = import_dir(&dir, &ImportOptions::default()).expect("the bundled trial imports");
-    let study = Study::new(vec![trial], StudyConfig { calibrations: vec!["cal3".into()], ..StudyConfig::default() })
-        .expect("valid study");
+    let config =
+        StudyConfig { calibrations: vec!["cal3".into()], filters: FilterKind::ALL.to_vec(), ..StudyConfig::default() };
+    let study = Study::new(vec![trial], config).expect("valid study");
     let data = study.prepared(0, "cal3");
     let run = study.run_of(&study.layout(0).optimisation[0]);
     let conv = study.config.conventions;

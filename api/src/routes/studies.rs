@@ -553,6 +553,9 @@ pub struct SegmentTrace {
     pub estimate_deg: Vec<f64>,
     pub gyro_only_deg: Vec<f64>,
     pub accel_only_deg: Vec<f64>,
+    /// The vqf baseline (absent when the inputs have no 6-D signals).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vqf_deg: Option<Vec<f64>>,
     /// Whether the step's update used this segment's accelerometer.
     pub accel_update: Vec<bool>,
     /// Scores over the scored samples (from `score_start`).
@@ -659,6 +662,7 @@ pub async fn traces(
         let t = trace(data, &parameter_set.values, &setup.config.conventions, run);
         let gyro = baseline_trace(data, Baseline::GyroOnly, run);
         let accel = baseline_trace(data, Baseline::AccelOnly, run);
+        let vqf = Baseline::Vqf.supported(data).then(|| baseline_trace(data, Baseline::Vqf, run));
         let segments = chosen
             .into_iter()
             .map(|i| SegmentTrace {
@@ -667,6 +671,7 @@ pub async fn traces(
                 estimate_deg: t.estimate_deg[i].clone(),
                 gyro_only_deg: gyro[i].clone(),
                 accel_only_deg: accel[i].clone(),
+                vqf_deg: vqf.as_ref().map(|v| v[i].clone()),
                 accel_update: t.accel_mask.iter().map(|m| m & (1 << i) != 0).collect(),
                 rmse_deg: t.evaluation.segments[i].rmse_deg,
                 me_deg: t.evaluation.segments[i].me_deg,

@@ -72,6 +72,7 @@ export async function render(root, { id, record, config }, ctx) {
           line(`estimate (${label(t.filter)})`, series(seg.estimate_deg), "#2563eb", { borderWidth: 2 }),
           line("accelerometer only", series(seg.accel_only_deg), "#f59e0b", { borderWidth: 1 }),
           line("gyroscope only", series(seg.gyro_only_deg), "#16a34a", { borderDash: [6, 3] }),
+          ...(seg.vqf_deg ? [line("VQF (untuned)", series(seg.vqf_deg), "#7c3aed", { borderWidth: 1, borderDash: [2, 2] })] : []),
           { type: "scatter", label: "accelerometer update", data: updates, yAxisID: "updates", pointRadius: 5, pointStyle: "line", rotation: 90, borderWidth: 1, borderColor: "#dc2626", backgroundColor: "#dc2626", showLine: false },
         ],
       },
