@@ -119,3 +119,28 @@ fn tune_refuses_an_invalid_configuration_naming_the_field() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("ga.population") && err.contains("cal9"), "{err}");
 }
+
+#[test]
+fn filters_all_tunes_every_filter_and_reports_the_vqf_baseline() {
+    let tmp = tempfile::tempdir().unwrap();
+    let json = tmp.path().join("all.json");
+    let out = kftune()
+        .args(["tune", "--filters", "all", "--calibrations", "cal1", "--population", "8", "--generations", "1"])
+        .arg("--json")
+        .arg(&json)
+        .arg(bundled())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let result: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let filters: Vec<&str> =
+        result["config"]["filters"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    assert_eq!(filters, ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft"]);
+    let methods: std::collections::BTreeSet<&str> =
+        result["results"].as_array().unwrap().iter().map(|r| r["filter"].as_str().unwrap()).collect();
+    for m in filters.iter().chain(&["gyro-only", "accel-only", "vqf"]) {
+        assert!(methods.contains(m), "{m} missing from the results: {methods:?}");
+    }
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(table.contains("vqf") && table.contains("complementary-pi") && table.contains("soft"), "{table}");
+}
