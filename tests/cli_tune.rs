@@ -135,7 +135,10 @@ fn filters_all_tunes_every_filter_and_reports_the_vqf_baseline() {
     let result: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let filters: Vec<&str> =
         result["config"]["filters"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
-    assert_eq!(filters, ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft"]);
+    assert_eq!(
+        filters,
+        ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"]
+    );
     let methods: std::collections::BTreeSet<&str> =
         result["results"].as_array().unwrap().iter().map(|r| r["filter"].as_str().unwrap()).collect();
     for m in filters.iter().chain(&["gyro-only", "accel-only", "vqf"]) {

@@ -49,6 +49,12 @@ fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -
                 .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(rng, 0.01, 3.0) })
                 .collect(),
         },
+        FilterKind::LocalRts => {
+            FilterParams::LocalRts { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
+        }
+        FilterKind::MatricialRts => {
+            FilterParams::MatricialRts { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
+        }
         FilterKind::Soft => FilterParams::Soft {
             segments: (0..n)
                 .map(|_| SoftSegmentModel {
@@ -489,6 +495,112 @@ fn soft_filter_without_its_terms_is_the_ungated_local_filter() {
             a.segments.iter().map(|s| s.rmse_deg).collect::<Vec<_>>(),
             b.segments.iter().map(|s| s.rmse_deg).collect::<Vec<_>>()
         );
+    }
+}
+
+/// The dense forward–backward reference of `local-rts` / `matricial-rts`: one textbook filter
+/// on all 2n states (rows of the IMUs that pass the gate, for Matricial only when at least two
+/// do), storing the filtered and predicted moments, then the RTS backward pass on full
+/// matrices. Returns θ̂ per segment over `init..end`.
+fn dense_rts(
+    inputs: &FilterInputs,
+    params: &FilterParams,
+    conv: &Conventions,
+    init: usize,
+    end: usize,
+) -> Vec<Vec<f64>> {
+    let (segments, joint_rule) = match params {
+        FilterParams::LocalRts { segments, .. } => (segments, false),
+        FilterParams::MatricialRts { segments, .. } => (segments, true),
+        _ => unreachable!("an RTS filter"),
+    };
+    let n = segments.len();
+    let models: Vec<SegmentModel> = segments.iter().map(|s| s.model).collect();
+    let mut kf = DenseKalman::for_segments(&models, inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+    let theta_g: Vec<Vec<f64>> = (0..n).map(|i| inputs.gyro_angle_deg(i, init, end)).collect();
+    let (mut xf, mut pf, mut pp) = (Vec::new(), Vec::new(), Vec::new());
+    for k in init..end {
+        if k > init {
+            kf.predict();
+        }
+        pp.push(kf.p.clone());
+        if k > init {
+            let reliable: Vec<usize> =
+                (0..n).filter(|&i| inputs.segments[i].reliability[k] <= segments[i].zeta).collect();
+            let rows: Vec<usize> = if joint_rule && reliable.len() < 2 { vec![] } else { reliable };
+            let mut h = DMatrix::zeros(rows.len(), 2 * n);
+            let mut z = DVector::zeros(rows.len());
+            let mut r = DVector::zeros(rows.len());
+            for (row, &i) in rows.iter().enumerate() {
+                h[(row, 2 * i)] = 1.0;
+                z[row] = inputs.segments[i].accel_angle_deg[k] - theta_g[i][k - init];
+                r[row] = models[i].sigma2_a;
+            }
+            kf.update(&h, &z, &r);
+        }
+        xf.push(kf.x.clone());
+        pf.push(kf.p.clone());
+    }
+    let len = end - init;
+    let mut xs = vec![DVector::zeros(2 * n); len];
+    xs[len - 1] = xf[len - 1].clone();
+    for j in (0..len - 1).rev() {
+        let c = &pf[j] * kf.f.transpose() * pp[j + 1].clone().try_inverse().expect("P⁻ is invertible");
+        xs[j] = &xf[j] + c * (&xs[j + 1] - &kf.f * &xf[j]);
+    }
+    (0..n).map(|i| (0..len).map(|j| theta_g[i][j] + xs[j][2 * i]).collect()).collect()
+}
+
+#[test]
+fn rts_smoothers_match_the_dense_forward_backward_reference() {
+    let inputs = common::synthetic_inputs(15, 4, 700);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(23, 0);
+    let conv = Conventions::default();
+    for kind in [FilterKind::LocalRts, FilterKind::MatricialRts] {
+        for _ in 0..3 {
+            let params = random_params(kind, &mut rng, &inputs);
+            let (init, end) = (30, 700);
+            let tr = trace(&data, &params, &conv, Run::cold(init, end));
+            let reference = dense_rts(&inputs, &params, &conv, init, end);
+            let diff = max_abs_diff(&tr.estimate_deg, &reference);
+            assert!(diff < 1e-9, "{kind}: kernel and dense smoother differ by {diff:e}°");
+        }
+    }
+}
+
+#[test]
+fn rts_smoothing_improves_on_the_causal_filter_it_smooths() {
+    let inputs = common::synthetic_inputs(16, 4, 3000);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(29, 0);
+    let conv = Conventions::default();
+    let run = Run { init: 0, score_start: 500, end: 3000 };
+    for _ in 0..5 {
+        let FilterParams::Local { segments, .. } = random_params(FilterKind::Local, &mut rng, &inputs) else {
+            unreachable!("random Local parameters")
+        };
+        for (causal, smoothed) in [
+            (
+                FilterParams::Local { segments: segments.clone(), p_theta: None },
+                FilterParams::LocalRts { segments: segments.clone(), p_theta: None },
+            ),
+            (
+                FilterParams::Matricial { segments: segments.clone(), p_theta: None },
+                FilterParams::MatricialRts { segments: segments.clone(), p_theta: None },
+            ),
+        ] {
+            let (c, s) = (evaluate(&data, &causal, &conv, run), evaluate(&data, &smoothed, &conv, run));
+            assert!(
+                s.mean_rmse_deg < c.mean_rmse_deg,
+                "{}: smoothed {} ≥ causal {}",
+                smoothed.kind(),
+                s.mean_rmse_deg,
+                c.mean_rmse_deg
+            );
+            // The same updates: the smoother reports the forward pass's accelerometer use.
+            assert_eq!(s.accel_fraction, c.accel_fraction);
+        }
     }
 }
 

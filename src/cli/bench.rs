@@ -37,7 +37,11 @@ fn target(kind: FilterKind) -> Option<f64> {
         FilterKind::Local => Some(120_000.0),
         FilterKind::Matricial => Some(100_000.0),
         FilterKind::Markovian => Some(20_000.0),
-        FilterKind::Complementary | FilterKind::ComplementaryPi | FilterKind::Soft => None,
+        FilterKind::Complementary
+        | FilterKind::ComplementaryPi
+        | FilterKind::Soft
+        | FilterKind::LocalRts
+        | FilterKind::MatricialRts => None,
     }
 }
 

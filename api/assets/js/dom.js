@@ -105,6 +105,8 @@ export const FILTER_LABELS = {
   complementary: "Complementary",
   "complementary-pi": "Complementary PI",
   soft: "Soft",
+  "local-rts": "Local RTS",
+  "matricial-rts": "Matricial RTS",
   "gyro-only": "Gyro-only",
   "accel-only": "Accel-only",
   vqf: "VQF",

@@ -82,7 +82,7 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
     let num = json!({"type": "number"});
     let int = json!({"type": "integer", "minimum": 0});
     let string = json!({"type": "string"});
-    let filter = json!({"type": "string", "enum": ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft"]});
+    let filter = json!({"type": "string", "enum": ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"]});
     vec![
         (
             "Problem",

@@ -14,7 +14,8 @@ use crate::store::ParameterQuery;
 #[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
 pub struct ParametersQuery {
-    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`.
+    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `local-rts`,
+    /// `matricial-rts`.
     pub filter: Option<String>,
     /// Calibration name.
     pub calibration: Option<String>,

@@ -40,7 +40,8 @@ pub struct CreateStudyRequest {
     /// A whole `StudyConfig` (the `config` object of a result); fields left out keep their defaults.
     #[schema(value_type = Option<Object>)]
     pub config: Option<StudyConfig>,
-    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`.
+    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `local-rts`,
+    /// `matricial-rts`.
     #[schema(value_type = Option<Vec<String>>)]
     pub filters: Option<Vec<FilterKind>>,
     /// Calibration names (file stems); default all of the trial's.

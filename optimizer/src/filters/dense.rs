@@ -196,7 +196,11 @@ pub fn run(
                 }
             }
         }
-        FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } | FilterParams::Soft { .. } => {
+        FilterParams::Complementary { .. }
+        | FilterParams::ComplementaryPi { .. }
+        | FilterParams::Soft { .. }
+        | FilterParams::LocalRts { .. }
+        | FilterParams::MatricialRts { .. } => {
             panic!("the dense reference covers the Kalman filters only")
         }
     }

@@ -13,6 +13,7 @@
 pub(crate) mod complementary_pi;
 #[cfg(any(test, feature = "dense-reference"))]
 pub mod dense;
+pub(crate) mod rts;
 pub(crate) mod soft;
 // Crate-private: the lane types run AVX-512/AVX2 instructions from safe methods, which is
 // sound only because `run_with_isa` instantiates them after detecting the CPU's support.
@@ -188,17 +189,24 @@ fn to_evaluation<const L: usize>(
     // the mean over segments (as the paper reports it). The cooperative filters are one
     // filter: the fraction of steps whose update used any accelerometer.
     let accel = match kind {
-        FilterKind::Local | FilterKind::Complementary | FilterKind::ComplementaryPi | FilterKind::Soft => {
-            segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64
-        }
-        FilterKind::Matricial | FilterKind::Markovian => s.any_used[lane] / n,
+        FilterKind::Local
+        | FilterKind::LocalRts
+        | FilterKind::Complementary
+        | FilterKind::ComplementaryPi
+        | FilterKind::Soft => segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64,
+        FilterKind::Matricial | FilterKind::MatricialRts | FilterKind::Markovian => s.any_used[lane] / n,
     };
     Evaluation::from_segments(segments, accel)
 }
 
 /// Kernel parameters of one batch.
 enum BatchLanes<const L: usize> {
-    Gated { joint: bool, lanes: GatedLanes<L> },
+    /// Local or Matricial (`joint`), filtered or RTS-smoothed (`smooth`).
+    Gated {
+        joint: bool,
+        smooth: bool,
+        lanes: GatedLanes<L>,
+    },
     Markovian(MarkovianLanes<L>),
     Complementary(ComplementaryLanes<L>),
     ComplementaryPi(complementary_pi::ComplementaryPiLanes<L>),
@@ -220,37 +228,41 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
     let p_b = [conv.p0.p_b; L];
     let gated_model = |p: &FilterParams, i: usize| -> (SegmentModel, f64) {
         match p {
-            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
-                (segments[i].model, segments[i].zeta)
-            }
+            FilterParams::Local { segments, .. }
+            | FilterParams::Matricial { segments, .. }
+            | FilterParams::LocalRts { segments, .. }
+            | FilterParams::MatricialRts { segments, .. } => (segments[i].model, segments[i].zeta),
             _ => unreachable!("checked: one kind per batch"),
         }
     };
     match kind {
-        FilterKind::Local | FilterKind::Matricial => BatchLanes::Gated {
-            joint: kind == FilterKind::Matricial,
-            lanes: GatedLanes {
-                segments: (0..n)
-                    .map(|i| {
-                        let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
-                            std::array::from_fn(|l| {
-                                let (m, z) = gated_model(lane(l), i);
-                                f(m, z)
-                            })
-                        };
-                        kernels::GatedSegmentLanes {
-                            qg: lane_of(&|m, _| t * m.sigma2_g),
-                            qb: lane_of(&|m, _| t * m.sigma2_bg),
-                            a: lane_of(&|m, _| 1.0 - t / m.tau_g),
-                            r: lane_of(&|m, _| m.sigma2_a),
-                            zeta: lane_of(&|_, z| z),
-                        }
-                    })
-                    .collect(),
-                p_theta,
-                p_b,
-            },
-        },
+        FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
+            BatchLanes::Gated {
+                joint: matches!(kind, FilterKind::Matricial | FilterKind::MatricialRts),
+                smooth: matches!(kind, FilterKind::LocalRts | FilterKind::MatricialRts),
+                lanes: GatedLanes {
+                    segments: (0..n)
+                        .map(|i| {
+                            let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
+                                std::array::from_fn(|l| {
+                                    let (m, z) = gated_model(lane(l), i);
+                                    f(m, z)
+                                })
+                            };
+                            kernels::GatedSegmentLanes {
+                                qg: lane_of(&|m, _| t * m.sigma2_g),
+                                qb: lane_of(&|m, _| t * m.sigma2_bg),
+                                a: lane_of(&|m, _| 1.0 - t / m.tau_g),
+                                r: lane_of(&|m, _| m.sigma2_a),
+                                zeta: lane_of(&|_, z| z),
+                            }
+                        })
+                        .collect(),
+                    p_theta,
+                    p_b,
+                },
+            }
+        }
         FilterKind::Markovian => {
             let model = |p: &FilterParams, i: usize| match p {
                 FilterParams::Markovian { segments, .. } => segments[i],
@@ -336,10 +348,18 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
     trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
     match lanes {
-        BatchLanes::Gated { joint: false, lanes } => {
+        BatchLanes::Gated { joint: false, smooth: false, lanes } => {
             kernels::gated::<L, false>(data, lanes, conv.unreliable, run, trace)
         }
-        BatchLanes::Gated { joint: true, lanes } => kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace),
+        BatchLanes::Gated { joint: true, smooth: false, lanes } => {
+            kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace)
+        }
+        BatchLanes::Gated { joint: false, smooth: true, lanes } => {
+            rts::gated_rts::<L, false>(data, lanes, conv.unreliable, run, trace)
+        }
+        BatchLanes::Gated { joint: true, smooth: true, lanes } => {
+            rts::gated_rts::<L, true>(data, lanes, conv.unreliable, run, trace)
+        }
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
         BatchLanes::ComplementaryPi(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),

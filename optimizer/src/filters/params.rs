@@ -24,17 +24,25 @@ pub enum FilterKind {
     ComplementaryPi,
     /// The Local filter with soft accelerometer gating: R grows with ρ and the angular rate.
     Soft,
+    /// The Local filter with Rauch–Tung–Striebel smoothing (offline, not causal).
+    #[serde(rename = "local-rts")]
+    LocalRts,
+    /// The Matricial filter with Rauch–Tung–Striebel smoothing (offline, not causal).
+    #[serde(rename = "matricial-rts")]
+    MatricialRts,
 }
 
 impl FilterKind {
     /// Every filter kftune has (`--filters all`).
-    pub const ALL: [FilterKind; 6] = [
+    pub const ALL: [FilterKind; 8] = [
         FilterKind::Local,
         FilterKind::Matricial,
         FilterKind::Markovian,
         FilterKind::Complementary,
         FilterKind::ComplementaryPi,
         FilterKind::Soft,
+        FilterKind::LocalRts,
+        FilterKind::MatricialRts,
     ];
     /// The filters a study tunes when it names none: the paper's three and its simple peer.
     pub const DEFAULT: [FilterKind; 4] =
@@ -50,6 +58,8 @@ impl FilterKind {
             FilterKind::Complementary => "complementary",
             FilterKind::ComplementaryPi => "complementary-pi",
             FilterKind::Soft => "soft",
+            FilterKind::LocalRts => "local-rts",
+            FilterKind::MatricialRts => "matricial-rts",
         }
     }
 
@@ -169,6 +179,18 @@ pub enum FilterParams {
     ComplementaryPi {
         segments: Vec<ComplementaryPiSegment>,
     },
+    #[serde(rename = "local-rts")]
+    LocalRts {
+        segments: Vec<GatedSegmentModel>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
+    #[serde(rename = "matricial-rts")]
+    MatricialRts {
+        segments: Vec<GatedSegmentModel>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
     Soft {
         segments: Vec<SoftSegmentModel>,
         #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -185,12 +207,17 @@ impl FilterParams {
             FilterParams::Complementary { .. } => FilterKind::Complementary,
             FilterParams::ComplementaryPi { .. } => FilterKind::ComplementaryPi,
             FilterParams::Soft { .. } => FilterKind::Soft,
+            FilterParams::LocalRts { .. } => FilterKind::LocalRts,
+            FilterParams::MatricialRts { .. } => FilterKind::MatricialRts,
         }
     }
 
     pub fn segment_count(&self) -> usize {
         match self {
-            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => segments.len(),
+            FilterParams::Local { segments, .. }
+            | FilterParams::Matricial { segments, .. }
+            | FilterParams::LocalRts { segments, .. }
+            | FilterParams::MatricialRts { segments, .. } => segments.len(),
             FilterParams::Markovian { segments, .. } => segments.len(),
             FilterParams::Complementary { segments } => segments.len(),
             FilterParams::ComplementaryPi { segments } => segments.len(),
@@ -204,7 +231,9 @@ impl FilterParams {
             FilterParams::Local { p_theta, .. }
             | FilterParams::Matricial { p_theta, .. }
             | FilterParams::Markovian { p_theta, .. }
-            | FilterParams::Soft { p_theta, .. } => *p_theta,
+            | FilterParams::Soft { p_theta, .. }
+            | FilterParams::LocalRts { p_theta, .. }
+            | FilterParams::MatricialRts { p_theta, .. } => *p_theta,
             FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } => None,
         }
     }
@@ -228,7 +257,10 @@ impl FilterParams {
             positive(&format!("segments[{i}].sigma2_a"), m.sigma2_a)
         };
         match self {
-            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
+            FilterParams::Local { segments, .. }
+            | FilterParams::Matricial { segments, .. }
+            | FilterParams::LocalRts { segments, .. }
+            | FilterParams::MatricialRts { segments, .. } => {
                 for (i, s) in segments.iter().enumerate() {
                     check_model(i, &s.model)?;
                     positive(&format!("segments[{i}].zeta"), s.zeta)?;

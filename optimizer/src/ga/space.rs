@@ -211,7 +211,7 @@ impl FilterSpace {
             p.push(def(format!("{s}.sigma2_a"), bounds.sigma2_a, Scale::Log));
         };
         match kind {
-            FilterKind::Local | FilterKind::Matricial => {
+            FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
                 for s in segments {
                     kalman_model(&mut p, s);
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
@@ -278,12 +278,13 @@ impl FilterSpace {
             |o: usize| SegmentModel { sigma2_g: v[o], sigma2_bg: v[o + 1], tau_g: v[o + 2], sigma2_a: v[o + 3] };
         let p_theta = self.tune_p_theta.then(|| v[v.len() - 1]);
         match self.kind {
-            FilterKind::Local | FilterKind::Matricial => {
+            FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
                 let segments = (0..n).map(|i| GatedSegmentModel { model: model(5 * i), zeta: v[5 * i + 4] }).collect();
-                if self.kind == FilterKind::Local {
-                    FilterParams::Local { segments, p_theta }
-                } else {
-                    FilterParams::Matricial { segments, p_theta }
+                match self.kind {
+                    FilterKind::Local => FilterParams::Local { segments, p_theta },
+                    FilterKind::Matricial => FilterParams::Matricial { segments, p_theta },
+                    FilterKind::LocalRts => FilterParams::LocalRts { segments, p_theta },
+                    _ => FilterParams::MatricialRts { segments, p_theta },
                 }
             }
             FilterKind::Markovian => FilterParams::Markovian {
@@ -315,7 +316,10 @@ impl FilterSpace {
         let push_model =
             |values: &mut Vec<f64>, m: &SegmentModel| values.extend([m.sigma2_g, m.sigma2_bg, m.tau_g, m.sigma2_a]);
         match params {
-            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
+            FilterParams::Local { segments, .. }
+            | FilterParams::Matricial { segments, .. }
+            | FilterParams::LocalRts { segments, .. }
+            | FilterParams::MatricialRts { segments, .. } => {
                 for s in segments {
                     push_model(&mut values, &s.model);
                     values.push(s.zeta);

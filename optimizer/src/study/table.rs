@@ -100,8 +100,11 @@ impl Table1 {
             }
             m
         };
-        let kalman: Vec<&str> =
-            methods.iter().copied().filter(|m| ["local", "matricial", "markovian", "soft"].contains(m)).collect();
+        let kalman: Vec<&str> = methods
+            .iter()
+            .copied()
+            .filter(|m| ["local", "matricial", "markovian", "soft", "local-rts", "matricial-rts"].contains(m))
+            .collect();
         let peers: Vec<&str> = methods.iter().copied().filter(|m| !kalman.contains(m)).collect();
         for (title, block) in [("Kalman filters", kalman), ("Peer and baselines", peers)] {
             if block.is_empty() {
