@@ -9,8 +9,9 @@ mod common;
 use nalgebra::{DMatrix, DVector};
 use optimizer::filters::dense::{self, DenseKalman};
 use optimizer::filters::{
-    Baseline, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, Isa, PreparedInputs, Run,
-    SegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many, evaluate_many_with, trace,
+    Baseline, ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
+    Isa, PreparedInputs, Run, SegmentModel, SoftSegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many,
+    evaluate_many_with, trace,
 };
 use optimizer::inputs::FilterInputs;
 use optimizer::numeric::SeededRng;
@@ -46,6 +47,31 @@ fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -
         FilterKind::Complementary => FilterParams::Complementary {
             segments: (0..n)
                 .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(rng, 0.01, 3.0) })
+                .collect(),
+        },
+        FilterKind::LocalRts => {
+            FilterParams::LocalRts { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
+        }
+        FilterKind::MatricialRts => {
+            FilterParams::MatricialRts { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
+        }
+        FilterKind::Soft => FilterParams::Soft {
+            segments: (0..n)
+                .map(|_| SoftSegmentModel {
+                    model: random_model(rng),
+                    rho0: log_uniform(rng, 0.01, 10.0),
+                    omega0: log_uniform(rng, 1.0, 1000.0),
+                })
+                .collect(),
+            p_theta: None,
+        },
+        FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
+            segments: (0..n)
+                .map(|_| ComplementaryPiSegment {
+                    kappa: rng.uniform_in(0.001, 1.0),
+                    ki: log_uniform(rng, 1e-4, 10.0),
+                    zeta: log_uniform(rng, 0.01, 3.0),
+                })
                 .collect(),
         },
     }
@@ -321,6 +347,259 @@ fn complementary_filter_matches_its_definition() {
                 }
             }
             assert!((est - tr.estimate_deg[i][step]).abs() < 1e-9);
+        }
+    }
+}
+
+#[test]
+fn pi_complementary_filter_matches_its_definition() {
+    let inputs = common::synthetic_inputs(6, 3, 800);
+    let data = PreparedInputs::new(inputs.clone());
+    let segs = vec![
+        ComplementaryPiSegment { kappa: 0.05, ki: 0.5, zeta: 0.3 },
+        ComplementaryPiSegment { kappa: 0.2, ki: 5.0, zeta: 1.0 },
+        ComplementaryPiSegment { kappa: 1.0, ki: 0.01, zeta: 0.1 },
+    ];
+    let params = FilterParams::ComplementaryPi { segments: segs.clone() };
+    let tr = trace(&data, &params, &Conventions::default(), Run::cold(20, 800));
+    let t = inputs.dt;
+    for (i, s) in segs.iter().enumerate() {
+        // θ̂ follows the bias-corrected gyro increments; a reliable step moves it κ of the way
+        // to θa and the bias estimate by −kᵢ·T times the same difference.
+        let seg = &inputs.segments[i];
+        let (mut est, mut bias) = (seg.accel_angle_deg[20], 0.0);
+        for (step, k) in (20..800).enumerate() {
+            if k > 20 {
+                est += seg.integrated_deg[k] - seg.integrated_deg[k - 1] - t * bias;
+                if seg.reliability[k] <= s.zeta {
+                    let e = seg.accel_angle_deg[k] - est;
+                    est += s.kappa * e;
+                    bias -= s.ki * t * e;
+                }
+            }
+            assert!((est - tr.estimate_deg[i][step]).abs() < 1e-9, "segment {i} step {step}");
+        }
+    }
+}
+
+#[test]
+fn pi_complementary_filter_without_integral_gain_is_the_kappa_only_filter() {
+    let inputs = common::synthetic_inputs(8, 3, 700);
+    let data = PreparedInputs::new(inputs);
+    let mut rng = SeededRng::new(5, 0);
+    for _ in 0..5 {
+        let segs: Vec<ComplementarySegment> = (0..3)
+            .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(&mut rng, 0.01, 3.0) })
+            .collect();
+        // kᵢ so small that T·b̂ vanishes against Δ in f64.
+        let pi = FilterParams::ComplementaryPi {
+            segments: segs
+                .iter()
+                .map(|s| ComplementaryPiSegment { kappa: s.kappa, ki: 1e-300, zeta: s.zeta })
+                .collect(),
+        };
+        let run = Run { init: 30, score_start: 100, end: 700 };
+        let conv = Conventions::default();
+        assert_eq!(
+            evaluate(&data, &pi, &conv, run),
+            evaluate(&data, &FilterParams::Complementary { segments: segs }, &conv, run)
+        );
+    }
+}
+
+#[test]
+fn pi_complementary_filter_learns_a_gyro_bias_the_kappa_only_filter_cannot() {
+    let mut inputs = common::synthetic_inputs(12, 2, 6000);
+    // A constant 1 °/s bias on every gyro: Ω drifts by T per sample.
+    let dt = inputs.dt;
+    for seg in &mut inputs.segments {
+        for (k, w) in seg.integrated_deg.iter_mut().enumerate() {
+            *w += 1.0 * dt * k as f64;
+        }
+    }
+    let data = PreparedInputs::new(inputs);
+    let run = Run { init: 0, score_start: 3000, end: 6000 };
+    let conv = Conventions::default();
+    let kappa = 0.01;
+    let p = evaluate(
+        &data,
+        &FilterParams::ComplementaryPi { segments: vec![ComplementaryPiSegment { kappa, ki: 0.2, zeta: 100.0 }; 2] },
+        &conv,
+        run,
+    );
+    let k = evaluate(
+        &data,
+        &FilterParams::Complementary { segments: vec![ComplementarySegment { kappa, zeta: 100.0 }; 2] },
+        &conv,
+        run,
+    );
+    // The κ-only filter lags the drift by about bias·T/κ = 1 °/s · T / 0.01.
+    assert!(p.mean_rmse_deg < 0.8 * k.mean_rmse_deg, "PI {} vs κ-only {}", p.mean_rmse_deg, k.mean_rmse_deg);
+}
+
+#[test]
+fn soft_filter_matches_the_dense_reference_with_its_time_varying_r() {
+    let inputs = common::synthetic_inputs(13, 3, 900);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(21, 0);
+    let conv = Conventions::default();
+    let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    for _ in 0..4 {
+        let params = random_params(FilterKind::Soft, &mut rng, &inputs);
+        let FilterParams::Soft { segments, .. } = &params else { unreachable!("random Soft parameters") };
+        let (init, end) = (40, 900);
+        let tr = trace(&data, &params, &conv, Run::cold(init, end));
+        for (i, s) in segments.iter().enumerate() {
+            // The textbook filter, one segment, R = σ²a(1 + (ρ/ρ₀)² + (ω/ω₀)²) at every step.
+            let mut kf = DenseKalman::for_segments(&[s.model], inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+            let theta_g = inputs.gyro_angle_deg(i, init, end);
+            let seg = &inputs.segments[i];
+            for k in init..end {
+                if k > init {
+                    kf.predict();
+                    let r = s.model.sigma2_a
+                        * (1.0 + (seg.reliability[k] / s.rho0).powi(2) + (seg.rate_deg_s[k] / s.omega0).powi(2));
+                    let z = DVector::from_element(1, seg.accel_angle_deg[k] - theta_g[k - init]);
+                    kf.update(&h, &z, &DVector::from_element(1, r));
+                }
+                let dense = theta_g[k - init] + kf.x[0];
+                let fast = tr.estimate_deg[i][k - init];
+                assert!((dense - fast).abs() < 1e-9, "segment {i} sample {k}: dense {dense}, kernel {fast}");
+            }
+        }
+        // Every step after the first (a cold run scores its first sample, which has no update).
+        let expected = (end - init - 1) as f64 / (end - init) as f64;
+        assert!((tr.evaluation.accel_fraction - expected).abs() < 1e-12, "soft uses every accelerometer sample");
+    }
+}
+
+#[test]
+fn soft_filter_without_its_terms_is_the_ungated_local_filter() {
+    let inputs = common::synthetic_inputs(14, 4, 800);
+    let data = PreparedInputs::new(inputs);
+    let mut rng = SeededRng::new(3, 0);
+    let conv = Conventions::default();
+    for _ in 0..4 {
+        let models: Vec<SegmentModel> = (0..4).map(|_| random_model(&mut rng)).collect();
+        let soft = FilterParams::Soft {
+            segments: models.iter().map(|&model| SoftSegmentModel { model, rho0: 1e200, omega0: 1e200 }).collect(),
+            p_theta: None,
+        };
+        let local = FilterParams::Local {
+            segments: models.iter().map(|&model| GatedSegmentModel { model, zeta: f64::MAX }).collect(),
+            p_theta: None,
+        };
+        let run = Run { init: 20, score_start: 100, end: 800 };
+        let (a, b) = (evaluate(&data, &soft, &conv, run), evaluate(&data, &local, &conv, run));
+        assert_eq!(
+            a.segments.iter().map(|s| s.rmse_deg).collect::<Vec<_>>(),
+            b.segments.iter().map(|s| s.rmse_deg).collect::<Vec<_>>()
+        );
+    }
+}
+
+/// The dense forward–backward reference of `local-rts` / `matricial-rts`: one textbook filter
+/// on all 2n states (rows of the IMUs that pass the gate, for Matricial only when at least two
+/// do), storing the filtered and predicted moments, then the RTS backward pass on full
+/// matrices. Returns θ̂ per segment over `init..end`.
+fn dense_rts(
+    inputs: &FilterInputs,
+    params: &FilterParams,
+    conv: &Conventions,
+    init: usize,
+    end: usize,
+) -> Vec<Vec<f64>> {
+    let (segments, joint_rule) = match params {
+        FilterParams::LocalRts { segments, .. } => (segments, false),
+        FilterParams::MatricialRts { segments, .. } => (segments, true),
+        _ => unreachable!("an RTS filter"),
+    };
+    let n = segments.len();
+    let models: Vec<SegmentModel> = segments.iter().map(|s| s.model).collect();
+    let mut kf = DenseKalman::for_segments(&models, inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+    let theta_g: Vec<Vec<f64>> = (0..n).map(|i| inputs.gyro_angle_deg(i, init, end)).collect();
+    let (mut xf, mut pf, mut pp) = (Vec::new(), Vec::new(), Vec::new());
+    for k in init..end {
+        if k > init {
+            kf.predict();
+        }
+        pp.push(kf.p.clone());
+        if k > init {
+            let reliable: Vec<usize> =
+                (0..n).filter(|&i| inputs.segments[i].reliability[k] <= segments[i].zeta).collect();
+            let rows: Vec<usize> = if joint_rule && reliable.len() < 2 { vec![] } else { reliable };
+            let mut h = DMatrix::zeros(rows.len(), 2 * n);
+            let mut z = DVector::zeros(rows.len());
+            let mut r = DVector::zeros(rows.len());
+            for (row, &i) in rows.iter().enumerate() {
+                h[(row, 2 * i)] = 1.0;
+                z[row] = inputs.segments[i].accel_angle_deg[k] - theta_g[i][k - init];
+                r[row] = models[i].sigma2_a;
+            }
+            kf.update(&h, &z, &r);
+        }
+        xf.push(kf.x.clone());
+        pf.push(kf.p.clone());
+    }
+    let len = end - init;
+    let mut xs = vec![DVector::zeros(2 * n); len];
+    xs[len - 1] = xf[len - 1].clone();
+    for j in (0..len - 1).rev() {
+        let c = &pf[j] * kf.f.transpose() * pp[j + 1].clone().try_inverse().expect("P⁻ is invertible");
+        xs[j] = &xf[j] + c * (&xs[j + 1] - &kf.f * &xf[j]);
+    }
+    (0..n).map(|i| (0..len).map(|j| theta_g[i][j] + xs[j][2 * i]).collect()).collect()
+}
+
+#[test]
+fn rts_smoothers_match_the_dense_forward_backward_reference() {
+    let inputs = common::synthetic_inputs(15, 4, 700);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(23, 0);
+    let conv = Conventions::default();
+    for kind in [FilterKind::LocalRts, FilterKind::MatricialRts] {
+        for _ in 0..3 {
+            let params = random_params(kind, &mut rng, &inputs);
+            let (init, end) = (30, 700);
+            let tr = trace(&data, &params, &conv, Run::cold(init, end));
+            let reference = dense_rts(&inputs, &params, &conv, init, end);
+            let diff = max_abs_diff(&tr.estimate_deg, &reference);
+            assert!(diff < 1e-9, "{kind}: kernel and dense smoother differ by {diff:e}°");
+        }
+    }
+}
+
+#[test]
+fn rts_smoothing_improves_on_the_causal_filter_it_smooths() {
+    let inputs = common::synthetic_inputs(16, 4, 3000);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(29, 0);
+    let conv = Conventions::default();
+    let run = Run { init: 0, score_start: 500, end: 3000 };
+    for _ in 0..5 {
+        let FilterParams::Local { segments, .. } = random_params(FilterKind::Local, &mut rng, &inputs) else {
+            unreachable!("random Local parameters")
+        };
+        for (causal, smoothed) in [
+            (
+                FilterParams::Local { segments: segments.clone(), p_theta: None },
+                FilterParams::LocalRts { segments: segments.clone(), p_theta: None },
+            ),
+            (
+                FilterParams::Matricial { segments: segments.clone(), p_theta: None },
+                FilterParams::MatricialRts { segments: segments.clone(), p_theta: None },
+            ),
+        ] {
+            let (c, s) = (evaluate(&data, &causal, &conv, run), evaluate(&data, &smoothed, &conv, run));
+            assert!(
+                s.mean_rmse_deg < c.mean_rmse_deg,
+                "{}: smoothed {} ≥ causal {}",
+                smoothed.kind(),
+                s.mean_rmse_deg,
+                c.mean_rmse_deg
+            );
+            // The same updates: the smoother reports the forward pass's accelerometer use.
+            assert_eq!(s.accel_fraction, c.accel_fraction);
         }
     }
 }

@@ -18,10 +18,11 @@ pub struct TuneArgs {
     /// Trial directories (several make a multi-trial study with trials as subjects).
     #[arg(required = true)]
     pub trial_dirs: Vec<PathBuf>,
-    /// Filters to tune, comma separated: local, matricial, markovian, complementary; default
-    /// every one the trials support (no joint sensors: no markovian).
-    #[arg(long, value_delimiter = ',')]
-    pub filters: Option<Vec<FilterKind>>,
+    /// Filters to tune, comma separated: local, matricial, markovian, complementary,
+    /// complementary-pi, soft, local-rts, matricial-rts (RTS-smoothed, offline); or `all` for every filter the trials support (the baselines
+    /// gyro-only, accel-only and vqf are always reported).
+    #[arg(long, value_delimiter = ',', value_parser = parse_filter)]
+    pub filters: Option<Vec<FilterChoice>>,
     /// Calibrations by name (file stem), comma separated; default all of the trial's.
     #[arg(long, value_delimiter = ',')]
     pub calibrations: Option<Vec<String>>,
@@ -55,6 +56,18 @@ pub struct TuneArgs {
     pub threads: Option<usize>,
 }
 
+/// One item of `--filters`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FilterChoice {
+    /// Every filter the trials support.
+    All,
+    One(FilterKind),
+}
+
+fn parse_filter(s: &str) -> Result<FilterChoice, String> {
+    if s == "all" { Ok(FilterChoice::All) } else { s.parse().map(FilterChoice::One) }
+}
+
 fn parse_init(s: &str) -> Result<Initialisation, String> {
     match s {
         "cold" => Ok(Initialisation::Cold),
@@ -75,7 +88,14 @@ impl TuneArgs {
     /// The overrides the flags describe (the same type the API's study request becomes).
     pub fn overrides(&self) -> StudyOverrides {
         StudyOverrides {
-            filters: self.filters.clone(),
+            // `all` is every filter here; `run` drops those the trials cannot support.
+            filters: self.filters.as_ref().map(|f| {
+                if f.contains(&FilterChoice::All) {
+                    FilterKind::ALL.to_vec()
+                } else {
+                    f.iter().filter_map(|c| if let FilterChoice::One(k) = c { Some(*k) } else { None }).collect()
+                }
+            }),
             calibrations: self.calibrations.clone(),
             population: self.population,
             generations: self.generations,
@@ -99,7 +119,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         rayon::ThreadPoolBuilder::new().num_threads(t).build_global().context("setting the thread count")?;
     }
     // Read before the trials so a bad --config is reported without importing anything.
-    let config = config_from(&args)?;
+    let mut config = config_from(&args)?;
     let mut trials = Vec::new();
     for dir in &args.trial_dirs {
         match import_dir(dir, &ImportOptions::default()) {
@@ -112,6 +132,9 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::from(1));
             }
         }
+    }
+    if args.filters.as_ref().is_some_and(|f| f.contains(&FilterChoice::All)) {
+        config.filters.retain(|k| trials.iter().all(|t| k.supports(t.segments.len(), t.joints.len())));
     }
     let study = match Study::new(trials, config) {
         Ok(s) => s,

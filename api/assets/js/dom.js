@@ -103,8 +103,13 @@ export const FILTER_LABELS = {
   matricial: "Matricial",
   markovian: "Markovian",
   complementary: "Complementary",
+  "complementary-pi": "Complementary PI",
+  soft: "Soft",
+  "local-rts": "Local RTS",
+  "matricial-rts": "Matricial RTS",
   "gyro-only": "Gyro-only",
   "accel-only": "Accel-only",
+  vqf: "VQF",
 };
 
 export function label(method) {

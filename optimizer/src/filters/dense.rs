@@ -196,7 +196,13 @@ pub fn run(
                 }
             }
         }
-        FilterParams::Complementary { .. } => panic!("the dense reference covers the Kalman filters only"),
+        FilterParams::Complementary { .. }
+        | FilterParams::ComplementaryPi { .. }
+        | FilterParams::Soft { .. }
+        | FilterParams::LocalRts { .. }
+        | FilterParams::MatricialRts { .. } => {
+            panic!("the dense reference covers the Kalman filters only")
+        }
     }
     out
 }

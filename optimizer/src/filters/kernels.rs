@@ -52,13 +52,20 @@ pub struct TraceBuffer {
 
 impl TraceBuffer {
     /// Make room for `run` over `segments` segments.
-    fn start(&mut self, segments: usize, run: &Run) {
+    pub(super) fn start(&mut self, segments: usize, run: &Run) {
         self.estimate_deg = vec![Vec::with_capacity(run.end - run.init); segments];
         self.accel_mask = Vec::with_capacity(run.end - run.init);
     }
 
     /// Record sample `k`: θ̂ = Ω + c + Δθ̂ for each segment (lane 0), and the update flags.
-    fn record(&mut self, data: &PreparedInputs, k: usize, c: &[f64], delta: impl Fn(usize) -> f64, accel_mask: u32) {
+    pub(super) fn record(
+        &mut self,
+        data: &PreparedInputs,
+        k: usize,
+        c: &[f64],
+        delta: impl Fn(usize) -> f64,
+        accel_mask: u32,
+    ) {
         for (i, est) in self.estimate_deg.iter_mut().enumerate() {
             est.push(data.inputs.segments[i].integrated_deg[k] + c[i] + delta(i));
         }
@@ -67,7 +74,7 @@ impl TraceBuffer {
 }
 
 /// Bit i set where lane 0 of `mask[i]` is 1.0.
-fn lane0_bits<const L: usize>(mask: &[[f64; L]]) -> u32 {
+pub(super) fn lane0_bits<const L: usize>(mask: &[[f64; L]]) -> u32 {
     mask.iter().enumerate().fold(0, |bits, (i, m)| bits | (u32::from(m[0] == 1.0) << i))
 }
 
@@ -97,18 +104,18 @@ pub struct GatedLanes<const L: usize> {
 
 /// One segment's 2-state filter in `L` lanes: x = [Δθ, Δb], P as its three distinct entries.
 #[derive(Clone, Copy, Debug)]
-struct TwoState<const L: usize> {
-    xt: [f64; L],
-    xb: [f64; L],
-    p00: [f64; L],
-    p01: [f64; L],
-    p11: [f64; L],
+pub(super) struct TwoState<const L: usize> {
+    pub(super) xt: [f64; L],
+    pub(super) xb: [f64; L],
+    pub(super) p00: [f64; L],
+    pub(super) p01: [f64; L],
+    pub(super) p11: [f64; L],
 }
 
 impl<const L: usize> TwoState<L> {
     /// x = F x, P = F P Fᵀ + T·Q with F = [[1, T], [0, a]].
     #[inline(always)]
-    fn predict(&mut self, pr: &GatedSegmentLanes<L>, t: f64) {
+    pub(super) fn predict(&mut self, pr: &GatedSegmentLanes<L>, t: f64) {
         for l in 0..L {
             self.xt[l] += t * self.xb[l];
             self.xb[l] *= pr.a[l];
@@ -125,7 +132,7 @@ impl<const L: usize> TwoState<L> {
     /// P⁺ = P − P Hᵀ H P / S, written p00·(r/S), p01·(r/S), p11 − p01²/S so the diagonal
     /// stays positive.
     #[inline(always)]
-    fn update(&mut self, r: &[f64; L], z_base: f64, measured: &[f64; L], apply: &[f64; L]) {
+    pub(super) fn update(&mut self, r: &[f64; L], z_base: f64, measured: &[f64; L], apply: &[f64; L]) {
         for l in 0..L {
             let inv = 1.0 / (self.p00[l] + r[l]);
             let g = apply[l] * inv;
@@ -144,20 +151,20 @@ impl<const L: usize> TwoState<L> {
 
 /// One segment's scores in `L` lanes.
 #[derive(Clone, Copy, Debug)]
-struct SegmentAcc<const L: usize> {
+pub(super) struct SegmentAcc<const L: usize> {
     sq: [f64; L],
     abs: [f64; L],
     used: [f64; L],
 }
 
 impl<const L: usize> SegmentAcc<L> {
-    const ZERO: Self = Self { sq: [0.0; L], abs: [0.0; L], used: [0.0; L] };
+    pub(super) const ZERO: Self = Self { sq: [0.0; L], abs: [0.0; L], used: [0.0; L] };
 
     /// Score one step; `base` is NaN where the reference has a gap, and then only the
     /// accelerometer use counts (each accumulator sees the same additions in the same order
     /// as without gaps, so a gap-free trial's numbers are unchanged).
     #[inline(always)]
-    fn add(&mut self, base: f64, delta: &[f64; L], used: &[f64; L]) {
+    pub(super) fn add(&mut self, base: f64, delta: &[f64; L], used: &[f64; L]) {
         for l in 0..L {
             self.used[l] += used[l];
         }
@@ -172,7 +179,7 @@ impl<const L: usize> SegmentAcc<L> {
     }
 }
 
-fn into_scores<const L: usize>(
+pub(super) fn into_scores<const L: usize>(
     data: &PreparedInputs,
     acc: &[SegmentAcc<L>],
     any: [f64; L],

@@ -1,25 +1,37 @@
 //! The filters of SPEC §6 — Local, Matricial and Markovian Kalman filters — the simple peer
 //! (a complementary filter) and the gyro-only and accelerometer-only baselines, with a
-//! textbook dense implementation ([`dense`]) the fast kernels are checked against.
+//! textbook dense implementation (`dense`, compiled only for tests and under the
+//! `dense-reference` feature) the fast kernels are checked against.
 //!
 //! Use [`PreparedInputs`] once per (trial, calibration), then [`evaluate`] one parameter
 //! vector, [`evaluate_many`] a batch (GA candidates; evaluated [`LANES`] at a time), or
 //! [`trace`] a run for plots.
 
+// The reference is test code: compiled for this crate's tests and, through the
+// `dense-reference` feature (enabled by the dev-dependency on this crate itself), for the
+// integration tests; never part of the API another crate builds against.
+pub(crate) mod complementary_pi;
+#[cfg(any(test, feature = "dense-reference"))]
 pub mod dense;
-pub mod kernels;
+pub(crate) mod rts;
+pub(crate) mod soft;
+// Crate-private: the lane types run AVX-512/AVX2 instructions from safe methods, which is
+// sound only because `run_with_isa` instantiates them after detecting the CPU's support.
+pub(crate) mod kernels;
 pub mod params;
 pub mod prepared;
-pub mod simd;
+pub(crate) mod simd;
+pub(crate) mod vqf;
 
 use std::sync::OnceLock;
 
 use kernels::{ComplementaryLanes, GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
 pub use params::{
-    ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, InitialCovariance, SegmentModel,
-    Unreliable,
+    ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
+    InitialCovariance, SegmentModel, SoftSegmentModel, Unreliable,
 };
 pub use prepared::{PreparedInputs, Run};
+pub use vqf::SegmentImu6;
 
 pub use crate::metrics::{Evaluation, SegmentScore};
 
@@ -35,15 +47,24 @@ pub enum Baseline {
     GyroOnly,
     /// θ̂ = θa: the accelerometer angle.
     AccelOnly,
+    /// VQF (Laidig & Seel 2023), 6-D, default parameters, started at the run's start, its
+    /// orientation projected to the sagittal angle (see `filters/vqf.rs`).
+    Vqf,
 }
 
 impl Baseline {
-    pub const ALL: [Baseline; 2] = [Baseline::GyroOnly, Baseline::AccelOnly];
+    pub const ALL: [Baseline; 3] = [Baseline::GyroOnly, Baseline::AccelOnly, Baseline::Vqf];
     pub fn name(self) -> &'static str {
         match self {
             Baseline::GyroOnly => "gyro-only",
             Baseline::AccelOnly => "accel-only",
+            Baseline::Vqf => "vqf",
         }
+    }
+
+    /// Whether `data` has what the baseline reads (`vqf` needs the 6-D signals).
+    pub fn supported(self, data: &PreparedInputs) -> bool {
+        self != Baseline::Vqf || data.imu6.is_some()
     }
 }
 
@@ -92,7 +113,13 @@ pub fn trace(data: &PreparedInputs, params: &FilterParams, conv: &Conventions, r
 }
 
 /// A baseline's estimate over `run` (the gyro angle is initialised at `run.init`).
+///
+/// # Panics
+/// When the baseline is not [`Baseline::supported`] by `data`.
 pub fn baseline_trace(data: &PreparedInputs, baseline: Baseline, run: Run) -> Vec<Vec<f64>> {
+    if baseline == Baseline::Vqf {
+        return vqf::sagittal_angles(data, run).expect("vqf needs the 6-D signals (check Baseline::supported)");
+    }
     let c = data.gyro_offsets(run.init);
     (0..data.segments)
         .map(|i| {
@@ -101,14 +128,21 @@ pub fn baseline_trace(data: &PreparedInputs, baseline: Baseline, run: Run) -> Ve
                 .map(|k| match baseline {
                     Baseline::GyroOnly => s.integrated_deg[k] + c[i],
                     Baseline::AccelOnly => s.accel_angle_deg[k],
+                    Baseline::Vqf => unreachable!("returned above"),
                 })
                 .collect()
         })
         .collect()
 }
 
-/// Score a baseline over `run`.
+/// Score a baseline over `run`. `vqf` uses its accelerometer at every step (accelerometer
+/// use 1).
+///
+/// # Panics
+/// When the baseline is not [`Baseline::supported`] by `data`.
 pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) -> Evaluation {
+    let vqf = (baseline == Baseline::Vqf)
+        .then(|| vqf::sagittal_angles(data, run).expect("vqf needs the 6-D signals (check Baseline::supported)"));
     let c = data.gyro_offsets(run.init);
     let n = data.segments;
     let segments: Vec<SegmentScore> = (0..n)
@@ -118,6 +152,10 @@ pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) ->
                 let err = match baseline {
                     Baseline::GyroOnly => data.e[k * n + i] + c[i],
                     Baseline::AccelOnly => data.d[k * n + i] + data.e[k * n + i],
+                    Baseline::Vqf => {
+                        vqf.as_ref().expect("computed above")[i][k - run.init]
+                            - data.inputs.segments[i].reference_deg[k]
+                    }
                 };
                 if err.is_nan() {
                     continue; // a reference gap: not scored
@@ -129,12 +167,12 @@ pub fn evaluate_baseline(data: &PreparedInputs, baseline: Baseline, run: Run) ->
             SegmentScore {
                 rmse_deg: (sq / scored).sqrt(),
                 me_deg: abs / scored,
-                accel_fraction: if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 },
+                accel_fraction: if baseline == Baseline::GyroOnly { 0.0 } else { 1.0 },
                 scored_fraction: scored / run.scored_len() as f64,
             }
         })
         .collect();
-    Evaluation::from_segments(segments, if baseline == Baseline::AccelOnly { 1.0 } else { 0.0 })
+    Evaluation::from_segments(segments, if baseline == Baseline::GyroOnly { 0.0 } else { 1.0 })
 }
 
 fn to_evaluation<const L: usize>(
@@ -160,19 +198,28 @@ fn to_evaluation<const L: usize>(
     // the mean over segments (as the paper reports it). The cooperative filters are one
     // filter: the fraction of steps whose update used any accelerometer.
     let accel = match kind {
-        FilterKind::Local | FilterKind::Complementary => {
-            segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64
-        }
-        FilterKind::Matricial | FilterKind::Markovian => s.any_used[lane] / n,
+        FilterKind::Local
+        | FilterKind::LocalRts
+        | FilterKind::Complementary
+        | FilterKind::ComplementaryPi
+        | FilterKind::Soft => segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64,
+        FilterKind::Matricial | FilterKind::MatricialRts | FilterKind::Markovian => s.any_used[lane] / n,
     };
     Evaluation::from_segments(segments, accel)
 }
 
 /// Kernel parameters of one batch.
 enum BatchLanes<const L: usize> {
-    Gated { joint: bool, lanes: GatedLanes<L> },
+    /// Local or Matricial (`joint`), filtered or RTS-smoothed (`smooth`).
+    Gated {
+        joint: bool,
+        smooth: bool,
+        lanes: GatedLanes<L>,
+    },
     Markovian(MarkovianLanes<L>),
     Complementary(ComplementaryLanes<L>),
+    ComplementaryPi(complementary_pi::ComplementaryPiLanes<L>),
+    Soft(soft::SoftLanes<L>),
 }
 
 fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
@@ -190,37 +237,41 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
     let p_b = [conv.p0.p_b; L];
     let gated_model = |p: &FilterParams, i: usize| -> (SegmentModel, f64) {
         match p {
-            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
-                (segments[i].model, segments[i].zeta)
-            }
+            FilterParams::Local { segments, .. }
+            | FilterParams::Matricial { segments, .. }
+            | FilterParams::LocalRts { segments, .. }
+            | FilterParams::MatricialRts { segments, .. } => (segments[i].model, segments[i].zeta),
             _ => unreachable!("checked: one kind per batch"),
         }
     };
     match kind {
-        FilterKind::Local | FilterKind::Matricial => BatchLanes::Gated {
-            joint: kind == FilterKind::Matricial,
-            lanes: GatedLanes {
-                segments: (0..n)
-                    .map(|i| {
-                        let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
-                            std::array::from_fn(|l| {
-                                let (m, z) = gated_model(lane(l), i);
-                                f(m, z)
-                            })
-                        };
-                        kernels::GatedSegmentLanes {
-                            qg: lane_of(&|m, _| t * m.sigma2_g),
-                            qb: lane_of(&|m, _| t * m.sigma2_bg),
-                            a: lane_of(&|m, _| 1.0 - t / m.tau_g),
-                            r: lane_of(&|m, _| m.sigma2_a),
-                            zeta: lane_of(&|_, z| z),
-                        }
-                    })
-                    .collect(),
-                p_theta,
-                p_b,
-            },
-        },
+        FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
+            BatchLanes::Gated {
+                joint: matches!(kind, FilterKind::Matricial | FilterKind::MatricialRts),
+                smooth: matches!(kind, FilterKind::LocalRts | FilterKind::MatricialRts),
+                lanes: GatedLanes {
+                    segments: (0..n)
+                        .map(|i| {
+                            let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
+                                std::array::from_fn(|l| {
+                                    let (m, z) = gated_model(lane(l), i);
+                                    f(m, z)
+                                })
+                            };
+                            kernels::GatedSegmentLanes {
+                                qg: lane_of(&|m, _| t * m.sigma2_g),
+                                qb: lane_of(&|m, _| t * m.sigma2_bg),
+                                a: lane_of(&|m, _| 1.0 - t / m.tau_g),
+                                r: lane_of(&|m, _| m.sigma2_a),
+                                zeta: lane_of(&|_, z| z),
+                            }
+                        })
+                        .collect(),
+                    p_theta,
+                    p_b,
+                },
+            }
+        }
         FilterKind::Markovian => {
             let model = |p: &FilterParams, i: usize| match p {
                 FilterParams::Markovian { segments, .. } => segments[i],
@@ -255,6 +306,43 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 zeta: per_segment(&|p, i| seg(p, i).zeta),
             })
         }
+        FilterKind::ComplementaryPi => {
+            let seg = |p: &FilterParams, i: usize| match p {
+                FilterParams::ComplementaryPi { segments } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::ComplementaryPi(complementary_pi::ComplementaryPiLanes {
+                kappa: per_segment(&|p, i| seg(p, i).kappa),
+                ki_t: per_segment(&|p, i| seg(p, i).ki * t),
+                zeta: per_segment(&|p, i| seg(p, i).zeta),
+            })
+        }
+        FilterKind::Soft => {
+            let seg = |p: &FilterParams, i: usize| match p {
+                FilterParams::Soft { segments, .. } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::Soft(soft::SoftLanes {
+                segments: (0..n)
+                    .map(|i| {
+                        let lane_of = |f: &dyn Fn(SegmentModel) -> f64| -> [f64; L] {
+                            std::array::from_fn(|l| f(seg(lane(l), i).model))
+                        };
+                        kernels::GatedSegmentLanes {
+                            qg: lane_of(&|m| t * m.sigma2_g),
+                            qb: lane_of(&|m| t * m.sigma2_bg),
+                            a: lane_of(&|m| 1.0 - t / m.tau_g),
+                            r: lane_of(&|m| m.sigma2_a),
+                            zeta: [f64::INFINITY; L],
+                        }
+                    })
+                    .collect(),
+                inv_rho0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).rho0 * seg(p, i).rho0)),
+                inv_omega0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).omega0 * seg(p, i).omega0)),
+                p_theta,
+                p_b,
+            })
+        }
     }
 }
 
@@ -269,12 +357,22 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
     trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
     match lanes {
-        BatchLanes::Gated { joint: false, lanes } => {
+        BatchLanes::Gated { joint: false, smooth: false, lanes } => {
             kernels::gated::<L, false>(data, lanes, conv.unreliable, run, trace)
         }
-        BatchLanes::Gated { joint: true, lanes } => kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace),
+        BatchLanes::Gated { joint: true, smooth: false, lanes } => {
+            kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace)
+        }
+        BatchLanes::Gated { joint: false, smooth: true, lanes } => {
+            rts::gated_rts::<L, false>(data, lanes, conv.unreliable, run, trace)
+        }
+        BatchLanes::Gated { joint: true, smooth: true, lanes } => {
+            rts::gated_rts::<L, true>(data, lanes, conv.unreliable, run, trace)
+        }
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
+        BatchLanes::ComplementaryPi(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
+        BatchLanes::Soft(lanes) => soft::soft::<L>(data, lanes, run, trace),
     }
 }
 

@@ -38,6 +38,9 @@ pub struct PreparedInputs {
     /// `referenced[k * segments + i]`: how many of samples `0..k` have a reference for
     /// segment i (NaN reference = a gap, not scored); `len + 1` rows.
     pub referenced: Vec<u32>,
+    /// Every segment's 6-D signals, for the `vqf` baseline (absent for inputs built from
+    /// sagittal signals only).
+    pub imu6: Option<Vec<super::vqf::SegmentImu6>>,
 }
 
 /// Which samples a filter run covers: it starts at `init` (x = 0, P = P₀, gyro angle
@@ -121,6 +124,7 @@ impl PreparedInputs {
             joint_links,
             referenced,
             inputs,
+            imu6: None,
         }
     }
 
@@ -128,6 +132,14 @@ impl PreparedInputs {
     pub fn referenced_samples(&self, i: usize, run: &Run) -> usize {
         let n = self.segments;
         (self.referenced[run.end * n + i] - self.referenced[run.score_start * n + i]) as usize
+    }
+
+    /// Attach the 6-D signals (one entry per segment) the `vqf` baseline needs.
+    pub fn with_imu6(mut self, imu6: Vec<super::vqf::SegmentImu6>) -> Self {
+        assert_eq!(imu6.len(), self.segments, "one 6-D signal set per segment");
+        assert!(imu6.iter().all(|s| s.acc.iter().chain(&s.gyr_deg_s).all(|v| v.len() == self.len)));
+        self.imu6 = Some(imu6);
+        self
     }
 
     /// The gyro offsets c = θ₀ − Ω[init] of every segment for a run initialised at `init`.

@@ -14,6 +14,9 @@
 //! | σ²e (deg², per joint) | 1e-5 … 1e2 | potentiometers with 0.25 % linearity (≈0.3–0.8° over their range) plus mechanical play. Tuning sometimes drives σ²e to the lower bound (the joint row as a hard constraint); lowering the bound to 1e-7 moved those values onto the new bound (0–3 per Markovian study), so this is a direction without an interior optimum, not a bound set too tight, and the flag stays |
 //! | p_θ (deg², when tuned) | 1e-3 … 1e3 | from trusting the initial accelerometer angle to ignoring it |
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
+//! | ρ₀ (soft, m/s², log) | 1e-3 … 1e2 | from a variance that grows a millionfold at ρ = 1 m/s² (a hard gate) to no ρ term (ρ is below 20 m/s² in gait) |
+//! | ω₀ (soft, deg/s, log) | 1e-1 … 1e4 | from a rate term that dominates at any motion to none (gait rates are below 600 deg/s) |
+//! | kᵢ (complementary-pi, s⁻², log) | 1e-6 … 1e2 | from a bias integrator that learns over hours to one that follows the bias within a second; the upper bound keeps the PI loop stable at any rate of 10 Hz or more (kᵢT² ≤ 1, see `filters/complementary_pi.rs`) |
 //!
 //! Tuned values within 1 % (in gene space) of a bound are checked by moving the bound out
 //! (a decade, or a tenth of a linear range): if the training cost drops by more than 0.1 %
@@ -23,7 +26,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::filters::{ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel};
+use crate::filters::{
+    ComplementaryPiSegment, ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel,
+    SoftSegmentModel,
+};
 
 /// How a gene maps onto a parameter between its bounds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -124,6 +130,12 @@ pub struct Bounds {
     pub sigma2_e: (f64, f64),
     pub p_theta: (f64, f64),
     pub kappa: (f64, f64),
+    /// kᵢ of the complementary filter with a bias integrator, s⁻².
+    pub ki: (f64, f64),
+    /// ρ₀ of the soft filter, m/s².
+    pub rho0: (f64, f64),
+    /// ω₀ of the soft filter, deg/s.
+    pub omega0: (f64, f64),
 }
 
 impl Default for Bounds {
@@ -138,6 +150,9 @@ impl Default for Bounds {
             sigma2_e: (1e-5, 1e2),
             p_theta: (1e-3, 1e3),
             kappa: (1e-4, 1.0),
+            ki: (1e-6, 1e2),
+            rho0: (1e-3, 1e2),
+            omega0: (1e-1, 1e4),
         }
     }
 }
@@ -155,6 +170,9 @@ impl Bounds {
             ("sigma2_e", self.sigma2_e, true),
             ("p_theta", self.p_theta, true),
             ("kappa", self.kappa, true),
+            ("ki", self.ki, true),
+            ("rho0", self.rho0, true),
+            ("omega0", self.omega0, true),
         ];
         for (name, (lo, hi), log) in all {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
@@ -193,7 +211,7 @@ impl FilterSpace {
             p.push(def(format!("{s}.sigma2_a"), bounds.sigma2_a, Scale::Log));
         };
         match kind {
-            FilterKind::Local | FilterKind::Matricial => {
+            FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
                 for s in segments {
                     kalman_model(&mut p, s);
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
@@ -211,6 +229,20 @@ impl FilterSpace {
             FilterKind::Complementary => {
                 for s in segments {
                     p.push(def(format!("{s}.kappa"), bounds.kappa, Scale::Log));
+                    p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
+                }
+            }
+            FilterKind::Soft => {
+                for s in segments {
+                    kalman_model(&mut p, s);
+                    p.push(def(format!("{s}.rho0"), bounds.rho0, Scale::Log));
+                    p.push(def(format!("{s}.omega0"), bounds.omega0, Scale::Log));
+                }
+            }
+            FilterKind::ComplementaryPi => {
+                for s in segments {
+                    p.push(def(format!("{s}.kappa"), bounds.kappa, Scale::Log));
+                    p.push(def(format!("{s}.ki"), bounds.ki, Scale::Log));
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
                 }
             }
@@ -246,12 +278,13 @@ impl FilterSpace {
             |o: usize| SegmentModel { sigma2_g: v[o], sigma2_bg: v[o + 1], tau_g: v[o + 2], sigma2_a: v[o + 3] };
         let p_theta = self.tune_p_theta.then(|| v[v.len() - 1]);
         match self.kind {
-            FilterKind::Local | FilterKind::Matricial => {
+            FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
                 let segments = (0..n).map(|i| GatedSegmentModel { model: model(5 * i), zeta: v[5 * i + 4] }).collect();
-                if self.kind == FilterKind::Local {
-                    FilterParams::Local { segments, p_theta }
-                } else {
-                    FilterParams::Matricial { segments, p_theta }
+                match self.kind {
+                    FilterKind::Local => FilterParams::Local { segments, p_theta },
+                    FilterKind::Matricial => FilterParams::Matricial { segments, p_theta },
+                    FilterKind::LocalRts => FilterParams::LocalRts { segments, p_theta },
+                    _ => FilterParams::MatricialRts { segments, p_theta },
                 }
             }
             FilterKind::Markovian => FilterParams::Markovian {
@@ -263,6 +296,17 @@ impl FilterSpace {
             FilterKind::Complementary => FilterParams::Complementary {
                 segments: (0..n).map(|i| ComplementarySegment { kappa: v[2 * i], zeta: v[2 * i + 1] }).collect(),
             },
+            FilterKind::Soft => FilterParams::Soft {
+                segments: (0..n)
+                    .map(|i| SoftSegmentModel { model: model(6 * i), rho0: v[6 * i + 4], omega0: v[6 * i + 5] })
+                    .collect(),
+                p_theta,
+            },
+            FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
+                segments: (0..n)
+                    .map(|i| ComplementaryPiSegment { kappa: v[3 * i], ki: v[3 * i + 1], zeta: v[3 * i + 2] })
+                    .collect(),
+            },
         }
     }
 
@@ -272,7 +316,10 @@ impl FilterSpace {
         let push_model =
             |values: &mut Vec<f64>, m: &SegmentModel| values.extend([m.sigma2_g, m.sigma2_bg, m.tau_g, m.sigma2_a]);
         match params {
-            FilterParams::Local { segments, .. } | FilterParams::Matricial { segments, .. } => {
+            FilterParams::Local { segments, .. }
+            | FilterParams::Matricial { segments, .. }
+            | FilterParams::LocalRts { segments, .. }
+            | FilterParams::MatricialRts { segments, .. } => {
                 for s in segments {
                     push_model(&mut values, &s.model);
                     values.push(s.zeta);
@@ -288,6 +335,17 @@ impl FilterSpace {
             FilterParams::Complementary { segments } => {
                 for s in segments {
                     values.extend([s.kappa, s.zeta]);
+                }
+            }
+            FilterParams::ComplementaryPi { segments } => {
+                for s in segments {
+                    values.extend([s.kappa, s.ki, s.zeta]);
+                }
+            }
+            FilterParams::Soft { segments, .. } => {
+                for s in segments {
+                    push_model(&mut values, &s.model);
+                    values.extend([s.rho0, s.omega0]);
                 }
             }
         }

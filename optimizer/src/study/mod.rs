@@ -28,7 +28,7 @@ pub use result::{
 };
 
 use crate::calibration::physical_signals;
-use crate::filters::{Baseline, FilterKind, PreparedInputs, Run, evaluate, evaluate_baseline};
+use crate::filters::{Baseline, FilterKind, PreparedInputs, Run, SegmentImu6, evaluate, evaluate_baseline};
 use crate::ga::{Cancellation, Control, FilterProblem, FilterSpace, GaState, GeneticAlgorithm, Observer, StopReason};
 use crate::inputs::FilterInputs;
 use crate::numeric::SeededRng;
@@ -100,7 +100,7 @@ pub const MAX_GA_GENERATIONS: usize = 10_000_000;
 /// Whether `config.filters` is the default set ([`StudyConfig::default`]'s), which adapts to
 /// what the trials support instead of being refused.
 fn is_default_filter_set(filters: &[FilterKind]) -> bool {
-    filters == FilterKind::ALL
+    filters == FilterKind::DEFAULT
 }
 
 /// Why the Markovian filter cannot run on trials with these segments and joints, if it cannot.
@@ -121,13 +121,13 @@ fn markovian_unsupported(segments: &[String], joints: &[String]) -> Option<Strin
 /// The filters a study of `trials` tunes when none were chosen: every filter the trials
 /// support (SPEC §3: no joint sensors → no Markovian). Also the reason for anything left out.
 pub fn default_filters(trials: &[Trial]) -> (Vec<FilterKind>, Option<String>) {
-    let Some(first) = trials.first() else { return (FilterKind::ALL.to_vec(), None) };
+    let Some(first) = trials.first() else { return (FilterKind::DEFAULT.to_vec(), None) };
     let segments: Vec<String> = first.segments.iter().map(|s| s.name.clone()).collect();
     let joints: Vec<String> = first.joints.iter().map(|j| j.name.clone()).collect();
     match markovian_unsupported(&segments, &joints) {
-        None => (FilterKind::ALL.to_vec(), None),
+        None => (FilterKind::DEFAULT.to_vec(), None),
         Some(why) => (
-            FilterKind::ALL.iter().copied().filter(|f| *f != FilterKind::Markovian).collect(),
+            FilterKind::DEFAULT.iter().copied().filter(|f| *f != FilterKind::Markovian).collect(),
             Some(format!(
                 "The Markovian filter is not in this study: {}.",
                 why.replacen("the Markovian filter ", "it ", 1)
@@ -342,7 +342,8 @@ impl Study {
                     Ok(physical) => {
                         prepared.insert(
                             (t, c.clone()),
-                            PreparedInputs::new(FilterInputs::new(trial, &physical, input_config)),
+                            PreparedInputs::new(FilterInputs::new(trial, &physical, input_config))
+                                .with_imu6(SegmentImu6::of_trial(trial, &physical)),
                         );
                     }
                     Err(ps) => problems.extend(ps.into_iter().map(|p| ConfigProblem {
@@ -579,7 +580,7 @@ impl Study {
     pub fn baselines(&self, trial: usize, calibration: &str) -> Vec<(Baseline, usize, crate::metrics::Evaluation)> {
         let data = self.prepared(trial, calibration);
         let mut out = Vec::new();
-        for b in Baseline::ALL {
+        for b in Baseline::ALL.into_iter().filter(|b| b.supported(data)) {
             for (v, w) in self.layouts[trial].validation.iter().enumerate() {
                 out.push((b, v, evaluate_baseline(data, b, self.run_of(w))));
             }
@@ -695,7 +696,7 @@ mod tests {
         assert_eq!(study.config.filters, [FilterKind::Local, FilterKind::Matricial, FilterKind::Complementary]);
         assert_eq!(study.setup_notes().len(), 1);
         let with_joints = Study::new(vec![trial(44, 8.0, true)], config.clone()).unwrap();
-        assert_eq!(with_joints.config.filters, FilterKind::ALL);
+        assert_eq!(with_joints.config.filters, FilterKind::DEFAULT);
         assert!(with_joints.setup_notes().is_empty());
         let explicit = StudyConfig { filters: vec![FilterKind::Markovian], ..config };
         assert_eq!(fields(Study::new(vec![no_joints], explicit).err().expect("refused")), ["filters"]);

@@ -4,7 +4,7 @@
 import { del, followEvents, get, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
 
 export async function render(root, _match, ctx) {
@@ -133,7 +133,7 @@ function newStudyForm(trials, ctx, onCreated) {
   };
   // The filters the selected trial supports (SPEC §3): without joint sensors the Markovian
   // filter is greyed out with the reason, as the service leaves it out of the default set.
-  const filterBoxes = FILTERS.map((f) => h("input", { type: "checkbox", name: "filters", value: f, checked: f !== "complementary" }));
+  const filterBoxes = FILTERS.map((f) => h("input", { type: "checkbox", name: "filters", value: f, checked: ["local", "matricial", "markovian"].includes(f) }));
   const filterReason = h("div", { class: "small muted", dataset: { testid: "filter-reason" } });
   const fitFilters = () => {
     const trial = trials.find((t) => String(t.id) === trialSelect.value);
