@@ -8,7 +8,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use optimizer::filters::{FilterKind, Unreliable};
 use optimizer::ga::Cancellation;
-use optimizer::study::{Initialisation, Study, StudyConfig, StudyError, StudyOverrides};
+use optimizer::study::{Initialisation, Objective, Study, StudyConfig, StudyError, StudyOverrides};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
 use super::study_flags::{ProtocolFlags, problem_lines};
@@ -45,6 +45,15 @@ pub struct TuneArgs {
     /// config file's `true`).
     #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
     pub tune_p_theta: Option<bool>,
+    /// The GA's fitness: `window` (the paper's: one GA run per optimisation window) or
+    /// `pooled` (one run per filter × calibration, fitness = mean RMSE over every
+    /// optimisation window of every trial).
+    #[arg(long, value_name = "window|pooled")]
+    pub objective: Option<Objective>,
+    /// GA runs per unit of work, each from a seed derived from --seed; the best training
+    /// fitness is kept and the spread between them reported.
+    #[arg(long, value_name = "K")]
+    pub restarts: Option<usize>,
     #[command(flatten)]
     pub protocol: ProtocolFlags,
     /// Write the whole result as JSON here.
@@ -83,6 +92,8 @@ impl TuneArgs {
             initialisation: self.init,
             unreliable: self.unreliable,
             tune_p_theta: self.tune_p_theta,
+            objective: self.objective,
+            restarts: self.restarts,
             ..self.protocol.overrides()
         }
     }
@@ -148,12 +159,16 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         + result.evaluations.len() / result.trials[0].segments.len();
     print!("{}", result.table1.to_text());
     println!(
-        "{} GA runs ({} filters × {} calibrations × {} starts{}), population {}, {} generations, seed {}, {} start",
+        "{} GA runs ({} filters × {} calibrations × {}{} × {} restarts), population {}, {} generations, seed {}, {} start",
         runs,
         study.config.filters.len(),
         study.calibrations().len(),
-        study.config.protocol.start_count,
+        match study.config.objective {
+            Objective::Window => format!("{} starts (objective window)", study.config.protocol.start_count),
+            Objective::Pooled => format!("{} starts pooled (objective pooled)", study.config.protocol.start_count),
+        },
         if study.trials.len() > 1 { format!(" × {} trials", study.trials.len()) } else { String::new() },
+        study.config.restarts,
         study.config.ga.population,
         study.config.ga.generations,
         study.config.seed,
@@ -170,6 +185,8 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     for note in &result.notes {
         println!("note: {note}");
     }
+    println!();
+    print!("{}", result.verdict.to_text());
     println!();
     print!("{}", result.statistics.to_text());
     if let Some(path) = &args.json {

@@ -117,7 +117,9 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
                     "conventions": {"type": "object", "description": "unreliable (skip|zero), p0 {p_theta, p_b}, initial_angle, gravity, gating, integration"},
                     "bounds": {"type": "object", "description": "GA bounds per parameter"},
                     "tune_p_theta": {"type": "boolean"},
-                    "statistics": {"type": "object", "description": "calibration_factor (by_group|all_levels), filters"}
+                    "statistics": {"type": "object", "description": "calibration_factor (by_group|all_levels), filters"},
+                    "objective": {"type": "string", "enum": ["window", "pooled"], "description": "window: one GA run per optimisation window (the paper's); pooled: one per filter × calibration over every window"},
+                    "restarts": {"type": "integer", "minimum": 1, "maximum": 64, "description": "GA runs per unit of work from derived seeds, the best kept"}
                 }),
                 &[],
                 "Everything that defines a study besides its trials; every field optional (defaults as `kftune tune`)",
@@ -132,7 +134,8 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
                        "at_bounds": {"type": "array", "items": string, "description": "values on a bound that binds (the bound, not the data, decided them)"},
                        "insensitive_at_bounds": {"type": "array", "items": string, "description": "values on a bound the cost does not depend on"},
                        "stop": {"type": "string", "enum": ["generations", "target", "stagnation", "time", "cancelled"]},
-                       "generations": int, "evaluations": int}),
+                       "generations": int, "evaluations": int,
+                       "restart": int, "kept": {"type": "boolean", "description": "the restart kept (best training fitness of its unit)"}}),
                 &["trial", "filter", "calibration", "start", "training_rmse_deg", "values"],
                 "One tuned parameter set (one GA run)",
             ),
@@ -205,7 +208,9 @@ fn optimizer_schemas() -> Vec<(&'static str, Value)> {
                        "parameters": array_of("ParameterSet"), "results": array_of("ResultRow"),
                        "evaluations": array_of("EvaluationRecord"), "baselines": array_of("BaselineRecord"),
                        "table1": reference("Table1"), "convergence": array_of("ConvergenceRecord"),
-                       "statistics": reference("StudyStatistics"), "notes": {"type": "array", "items": string}}),
+                       "statistics": reference("StudyStatistics"),
+                       "verdict": {"type": "object", "description": "bootstrap_unit (window|trial), replicates, confidence; rows: filter, calibration, training_rmse_deg, validation_rmse_deg, gap_deg, ci_low_deg, ci_high_deg, restarts, restart_training_spread_deg, restart_validation_spread_deg; differences: kind (filter|calibration), within, a, b, difference_deg, ci_low_deg, ci_high_deg, resolved"},
+                       "notes": {"type": "array", "items": string}}),
                 &[
                     "format_version",
                     "config",

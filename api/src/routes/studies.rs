@@ -18,7 +18,7 @@ use axum::response::{IntoResponse, Response};
 use futures::Stream;
 use optimizer::filters::{FilterKind, Unreliable};
 use optimizer::protocol::Protocol;
-use optimizer::study::{Initialisation, StudyConfig, StudyOverrides, Trim};
+use optimizer::study::{Initialisation, Objective, StudyConfig, StudyOverrides, Trim};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -73,6 +73,11 @@ pub struct CreateStudyRequest {
     pub spacing: Option<f64>,
     /// Window length in seconds, as `--window`.
     pub window: Option<f64>,
+    /// `window` (the paper's: one GA run per optimisation window) or `pooled`, as `--objective`.
+    #[schema(value_type = Option<String>)]
+    pub objective: Option<Objective>,
+    /// GA runs per unit of work from derived seeds, the best kept, as `--restarts`.
+    pub restarts: Option<usize>,
 }
 
 impl CreateStudyRequest {
@@ -93,6 +98,8 @@ impl CreateStudyRequest {
             starts: self.starts,
             spacing: self.spacing,
             window: self.window,
+            objective: self.objective,
+            restarts: self.restarts,
         };
         overrides.applied_to(self.config.clone())
     }

@@ -17,6 +17,6 @@ pub mod solver;
 pub mod space;
 
 pub use observer::{Cancellation, Control, NoObserver, Observer, StopReason};
-pub use problem::{FilterProblem, Problem};
+pub use problem::{FilterProblem, PooledProblem, Problem};
 pub use solver::{GaConfig, GaOutcome, GaState, GenerationRecord, GeneticAlgorithm};
 pub use space::{FilterSpace, ParameterDef, ParameterSpace, Scale};

@@ -41,3 +41,34 @@ impl Problem for FilterProblem<'_> {
         LANES
     }
 }
+
+/// Tuning one filter on several windows at once (the pooled objective, SPEC §16): cost = the
+/// mean over windows of each window's mean-over-segments RMSE. Windows may come from
+/// different trials (each with its own prepared inputs).
+pub struct PooledProblem<'a> {
+    pub windows: Vec<(&'a PreparedInputs, Run)>,
+    pub space: &'a FilterSpace,
+    pub conventions: Conventions,
+}
+
+impl Problem for PooledProblem<'_> {
+    fn dimension(&self) -> usize {
+        self.space.dimension()
+    }
+
+    fn cost_batch(&self, candidates: &[Vec<f64>]) -> Vec<f64> {
+        let params: Vec<_> = candidates.iter().map(|g| self.space.params(g)).collect();
+        let mut total = vec![0.0; candidates.len()];
+        // Windows are summed in their fixed order, so the cost does not depend on batching.
+        for (data, run) in &self.windows {
+            for (t, e) in total.iter_mut().zip(evaluate_many(data, &params, &self.conventions, *run)) {
+                *t += e.mean_rmse_deg;
+            }
+        }
+        total.into_iter().map(|t| t / self.windows.len() as f64).collect()
+    }
+
+    fn batch_size(&self) -> usize {
+        LANES
+    }
+}

@@ -19,6 +19,41 @@ pub enum Initialisation {
     Warm,
 }
 
+/// What one GA run's fitness is (SPEC §16).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Objective {
+    /// The paper's: one GA run per optimisation window, fitness = that window's mean RMSE.
+    #[default]
+    Window,
+    /// One GA run per filter × calibration, fitness = the mean RMSE over every optimisation
+    /// window of every trial: fewer parameters fitted per window, so less is learnt by heart.
+    Pooled,
+}
+
+impl Objective {
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Window => "window",
+            Objective::Pooled => "pooled",
+        }
+    }
+}
+
+impl std::str::FromStr for Objective {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "window" => Ok(Objective::Window),
+            "pooled" => Ok(Objective::Pooled),
+            _ => Err(format!("expected window or pooled, found {s:?}")),
+        }
+    }
+}
+
+/// The most restarts (GA runs from derived seeds per unit of work) a study may ask for.
+pub const MAX_RESTARTS: usize = 64;
+
 /// How calibrations enter the repeated-measures ANOVA.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -58,6 +93,11 @@ pub struct StudyConfig {
     /// Let the GA tune p_θ (P₀'s angle variance) too.
     pub tune_p_theta: bool,
     pub statistics: StatisticsConfig,
+    /// The GA's fitness: one window (the paper's) or all optimisation windows pooled.
+    pub objective: Objective,
+    /// GA runs per unit of work, each from its own derived seed; the best training fitness
+    /// is kept and the spread between them reported. 1 = the paper's single run.
+    pub restarts: usize,
 }
 
 impl Default for StudyConfig {
@@ -73,6 +113,8 @@ impl Default for StudyConfig {
             bounds: Bounds::default(),
             tune_p_theta: false,
             statistics: StatisticsConfig::default(),
+            objective: Objective::Window,
+            restarts: 1,
         }
     }
 }
@@ -109,6 +151,9 @@ impl StudyConfig {
             if !seen.insert(c) {
                 push("calibrations", format!("{c} is listed twice"));
             }
+        }
+        if !(1..=MAX_RESTARTS).contains(&self.restarts) {
+            push("restarts", format!("expected 1 to {MAX_RESTARTS} restarts, found {}", self.restarts));
         }
         for (f, m) in self.ga.check() {
             push(&f, m);

@@ -14,6 +14,7 @@ pub mod overrides;
 pub mod result;
 pub mod statistics;
 pub mod table;
+pub mod verdict;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -21,7 +22,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-pub use config::{CalibrationFactor, ConfigProblem, Initialisation, StatisticsConfig, StudyConfig};
+pub use config::{
+    CalibrationFactor, ConfigProblem, Initialisation, MAX_RESTARTS, Objective, StatisticsConfig, StudyConfig,
+};
 pub use overrides::{StudyOverrides, Trim};
 pub use result::{
     BaselineRecord, EvaluationRecord, ParameterSet, ResultRow, STUDY_FORMAT_VERSION, StudyResult, TrialSummary,
@@ -29,7 +32,10 @@ pub use result::{
 
 use crate::calibration::physical_signals;
 use crate::filters::{Baseline, FilterKind, PreparedInputs, Run, evaluate, evaluate_baseline};
-use crate::ga::{Cancellation, Control, FilterProblem, FilterSpace, GaState, GeneticAlgorithm, Observer, StopReason};
+use crate::ga::{
+    Cancellation, Control, FilterProblem, FilterSpace, GaState, GeneticAlgorithm, Observer, PooledProblem, Problem,
+    StopReason,
+};
 use crate::inputs::FilterInputs;
 use crate::numeric::SeededRng;
 use crate::protocol::{Layout, Window};
@@ -42,7 +48,9 @@ pub enum StudyError {
     Config(Vec<ConfigProblem>),
 }
 
-/// One unit of work: a GA run for one filter, calibration and optimisation start of a trial.
+/// One unit of work: a GA run for one filter, calibration and optimisation start of a trial
+/// (the `window` objective), or for one filter and calibration over every optimisation
+/// window of every trial (`pooled`); `restart` numbers the runs of one such unit.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub struct GaRunSpec {
     /// Position in [`Study::ga_runs`].
@@ -51,8 +59,14 @@ pub struct GaRunSpec {
     pub trial: usize,
     pub filter: FilterKind,
     pub calibration: String,
-    /// Optimisation start point, 0-based.
+    /// Optimisation start point, 0-based (0 for a pooled run).
     pub start: usize,
+    /// Which of the unit's restarts, 0-based; restart 0 draws the paper's random stream.
+    #[serde(default)]
+    pub restart: usize,
+    /// A pooled run: its fitness covers every optimisation window of every trial.
+    #[serde(default)]
+    pub pooled: bool,
 }
 
 /// A finished GA run.
@@ -188,10 +202,14 @@ impl Study {
             Self::check_layouts(trials, config, &mut problems);
         }
         if problems.is_empty() {
-            let runs = trials.len()
+            let units = match config.objective {
+                Objective::Window => trials.len() * config.protocol.start_count,
+                Objective::Pooled => 1,
+            };
+            let runs = units
                 * config.filters.len()
                 * Self::chosen_calibrations(&trials[0], config).len()
-                * config.protocol.start_count;
+                * config.restarts.max(1);
             let individuals = runs.saturating_mul(config.ga.population);
             let generations = runs.saturating_mul(config.ga.generations);
             if runs <= MAX_GA_RUNS && individuals > MAX_GA_INDIVIDUALS {
@@ -216,10 +234,12 @@ impl Study {
                 problems.push(ConfigProblem {
                     field: "protocol.start_count".into(),
                     message: format!(
-                        "the study would plan {runs} GA runs ({} trials × {} filters × calibrations × {} starts); at most {MAX_GA_RUNS} are allowed",
+                        "the study would plan {runs} GA runs ({} trials × {} filters × calibrations × {} starts × {} restarts, objective {}); at most {MAX_GA_RUNS} are allowed",
                         trials.len(),
                         config.filters.len(),
-                        config.protocol.start_count
+                        config.protocol.start_count,
+                        config.restarts,
+                        config.objective.name()
                     ),
                 });
             }
@@ -345,14 +365,28 @@ impl Study {
         if problems.is_empty() { Ok(prepared) } else { Err(problems) }
     }
 
-    /// The GA runs in their fixed order: trial, filter, calibration, start.
+    /// The GA runs in their fixed order: trial, filter, calibration, start, restart (window
+    /// objective; with one restart the paper's order) or filter, calibration, restart (pooled).
     fn plan_runs(trials: usize, calibrations: &[String], config: &StudyConfig) -> Vec<GaRunSpec> {
         let mut runs = Vec::new();
+        let restarts = config.restarts.max(1);
+        let pooled = config.objective == Objective::Pooled;
+        let (trials, starts) = if pooled { (1, 1) } else { (trials, config.protocol.start_count) };
         for t in 0..trials {
             for &filter in &config.filters {
                 for c in calibrations {
-                    for start in 0..config.protocol.start_count {
-                        runs.push(GaRunSpec { index: runs.len(), trial: t, filter, calibration: c.clone(), start });
+                    for start in 0..starts {
+                        for restart in 0..restarts {
+                            runs.push(GaRunSpec {
+                                index: runs.len(),
+                                trial: t,
+                                filter,
+                                calibration: c.clone(),
+                                start,
+                                restart,
+                                pooled,
+                            });
+                        }
                     }
                 }
             }
@@ -398,13 +432,51 @@ impl Study {
     }
 
     /// The random stream of one GA run: derived from the study seed and the run's identity,
-    /// so runs do not shift each other's numbers.
+    /// so runs do not shift each other's numbers. A window run's restart 0 draws exactly the
+    /// stream the paper's single run always drew.
     pub fn rng_for(&self, spec: &GaRunSpec) -> SeededRng {
         let start = spec.start.to_string();
-        SeededRng::derived(
-            self.config.seed,
-            &["ga", &self.trials[spec.trial].name, spec.filter.name(), &spec.calibration, &start],
-        )
+        let restart = format!("restart {}", spec.restart);
+        if spec.pooled {
+            let trials: Vec<&str> = self.trials.iter().map(|t| t.name.as_str()).collect();
+            let trials = trials.join("\u{1f}");
+            return SeededRng::derived(
+                self.config.seed,
+                &["ga pooled", &trials, spec.filter.name(), &spec.calibration, &restart],
+            );
+        }
+        let mut labels = vec!["ga", &self.trials[spec.trial].name, spec.filter.name(), &spec.calibration, &start];
+        if spec.restart > 0 {
+            labels.push(&restart);
+        }
+        SeededRng::derived(self.config.seed, &labels)
+    }
+
+    /// The windows (prepared inputs and run) a GA run's fitness averages over: its own
+    /// optimisation window, or every optimisation window of every trial when pooled.
+    pub fn training_windows(&self, spec: &GaRunSpec) -> Vec<(&PreparedInputs, Run)> {
+        if spec.pooled {
+            (0..self.trials.len())
+                .flat_map(|t| {
+                    let data = self.prepared(t, &spec.calibration);
+                    self.layouts[t].optimisation.iter().map(move |w| (data, self.run_of(w)))
+                })
+                .collect()
+        } else {
+            let window = self.layouts[spec.trial].optimisation[spec.start];
+            vec![(self.prepared(spec.trial, &spec.calibration), self.run_of(&window))]
+        }
+    }
+
+    /// The cost function a GA run minimises.
+    fn problem_for(&self, spec: &GaRunSpec) -> Box<dyn Problem + '_> {
+        let mut windows = self.training_windows(spec);
+        if spec.pooled {
+            Box::new(PooledProblem { windows, space: self.space(spec.filter), conventions: self.config.conventions })
+        } else {
+            let (data, run) = windows.remove(0);
+            Box::new(FilterProblem { data, space: self.space(spec.filter), conventions: self.config.conventions, run })
+        }
     }
 
     /// Run one GA, fresh or from a saved state. The observer sees the state after each
@@ -417,19 +489,13 @@ impl Study {
         observer: &mut dyn Observer,
         cancel: &Cancellation,
     ) -> Result<GaRunResult, Box<GaState>> {
-        let window = self.layouts[spec.trial].optimisation[spec.start];
-        let problem = FilterProblem {
-            data: self.prepared(spec.trial, &spec.calibration),
-            space: self.space(spec.filter),
-            conventions: self.config.conventions,
-            run: self.run_of(&window),
-        };
+        let problem = self.problem_for(spec);
         let ga = GeneticAlgorithm::new(self.config.ga.clone());
         let state = match resume {
             Some(s) => s,
-            None => ga.init(&problem, self.rng_for(spec), &[]),
+            None => ga.init(problem.as_ref(), self.rng_for(spec), &[]),
         };
-        let outcome = ga.run(&problem, state, observer, cancel);
+        let outcome = ga.run(problem.as_ref(), state, observer, cancel);
         match outcome.stop {
             StopReason::Cancelled => Err(Box::new(outcome.state)),
             stop => Ok(GaRunResult { spec: spec.clone(), outcome_state: outcome.state, stop }),
@@ -517,16 +583,20 @@ impl Study {
         }
     }
 
-    /// Evaluate one tuned parameter set on every validation window of its trial.
-    pub fn validate(&self, run: &GaRunResult) -> Vec<crate::metrics::Evaluation> {
+    /// Evaluate one tuned parameter set on every validation window of its trial (of every
+    /// trial, for a pooled run): (trial, validation start, evaluation).
+    pub fn validate(&self, run: &GaRunResult) -> Vec<(usize, usize, crate::metrics::Evaluation)> {
         let space = self.space(run.spec.filter);
         let params = space.params(&run.outcome_state.best_genes);
-        let data = self.prepared(run.spec.trial, &run.spec.calibration);
-        self.layouts[run.spec.trial]
-            .validation
-            .iter()
-            .map(|w| evaluate(data, &params, &self.config.conventions, self.run_of(w)))
-            .collect()
+        let trials = if run.spec.pooled { 0..self.trials.len() } else { run.spec.trial..run.spec.trial + 1 };
+        let mut out = Vec::new();
+        for t in trials {
+            let data = self.prepared(t, &run.spec.calibration);
+            for (v, w) in self.layouts[t].validation.iter().enumerate() {
+                out.push((t, v, evaluate(data, &params, &self.config.conventions, self.run_of(w))));
+            }
+        }
+        out
     }
 
     /// Which tuned values sit on a bound, split into binding ones (moving the bound out lowers
@@ -536,10 +606,14 @@ impl Study {
         let space = self.space(run.spec.filter);
         let genes = &run.outcome_state.best_genes;
         let values = space.space.decode(genes);
-        let data = self.prepared(run.spec.trial, &run.spec.calibration);
-        let window = self.layouts[run.spec.trial].optimisation[run.spec.start];
+        let windows = self.training_windows(&run.spec);
         let cost = |v: &[f64]| {
-            evaluate(data, &space.params_from_values(v), &self.config.conventions, self.run_of(&window)).mean_rmse_deg
+            let params = space.params_from_values(v);
+            windows
+                .iter()
+                .map(|(data, r)| evaluate(data, &params, &self.config.conventions, *r).mean_rmse_deg)
+                .sum::<f64>()
+                / windows.len() as f64
         };
         let at = cost(&values);
         let (mut binding, mut insensitive) = (Vec::new(), Vec::new());

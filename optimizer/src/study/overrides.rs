@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{Initialisation, StudyConfig};
+use super::config::{Initialisation, Objective, StudyConfig};
 use crate::filters::{FilterKind, Unreliable};
 use crate::protocol::Protocol;
 
@@ -84,6 +84,10 @@ pub struct StudyOverrides {
     pub spacing: Option<f64>,
     /// Window length, seconds.
     pub window: Option<f64>,
+    /// The GA's fitness (SPEC §16).
+    pub objective: Option<Objective>,
+    /// GA runs per unit of work from derived seeds (SPEC §16).
+    pub restarts: Option<usize>,
 }
 
 impl StudyOverrides {
@@ -134,6 +138,12 @@ impl StudyOverrides {
         if let Some(w) = self.window {
             config.protocol.window_s = Some(w);
         }
+        if let Some(o) = self.objective {
+            config.objective = o;
+        }
+        if let Some(k) = self.restarts {
+            config.restarts = k;
+        }
     }
 
     /// The command-line flag that sets a configuration field (as [`StudyConfig::check`]
@@ -149,6 +159,7 @@ impl StudyOverrides {
             "protocol.start_count" => "--starts",
             "protocol.start_spacing_s" => "--spacing",
             "protocol.window_s" => "--window",
+            "restarts" => "--restarts",
             f if f.starts_with("protocol (") => "--trim/--starts/--spacing/--window",
             _ => return None,
         })

@@ -51,6 +51,17 @@ pub struct ParameterSet {
     pub stop: StopReason,
     pub generations: usize,
     pub evaluations: usize,
+    /// Which restart of its unit of work (0-based).
+    #[serde(default)]
+    pub restart: usize,
+    /// The restart kept (best training fitness of its unit, ties to the lowest restart):
+    /// only kept parameter sets are validated into `evaluations` and Table 1.
+    #[serde(default = "kept_default")]
+    pub kept: bool,
+}
+
+fn kept_default() -> bool {
+    true
 }
 
 /// One validation of one parameter set on one segment.
@@ -102,6 +113,8 @@ pub struct ConvergenceRecord {
     pub filter: FilterKind,
     pub calibration: String,
     pub start: usize,
+    #[serde(default)]
+    pub restart: usize,
     pub history: Vec<GenerationRecord>,
 }
 
@@ -120,6 +133,10 @@ pub struct StudyResult {
     pub convergence: Vec<ConvergenceRecord>,
     /// Repeated-measures ANOVA of the validation RMSEs (SPEC §8.2–8.3).
     pub statistics: super::statistics::StudyStatistics,
+    /// How sure the verdict is: training vs validation, restart spread, bootstrap CIs of
+    /// each mean and pairwise difference (SPEC §16).
+    #[serde(default)]
+    pub verdict: super::verdict::Verdict,
     pub notes: Vec<String>,
 }
 
@@ -152,14 +169,48 @@ struct RunRecords {
     parameters: Vec<ParameterSet>,
     convergence: Vec<ConvergenceRecord>,
     evaluations: Vec<EvaluationRecord>,
+    /// Every run's mean validation RMSE per (trial, validation start), kept or not, for the
+    /// restart spread.
+    run_validation: Vec<Vec<(usize, usize, f64)>>,
+}
+
+/// For each run, whether it is the one kept of its unit (same trial, filter, calibration,
+/// start and objective): the lowest training cost, ties to the lowest restart.
+pub(super) fn kept_runs(runs: &[GaRunResult]) -> Vec<bool> {
+    let unit = |r: &GaRunResult| (r.spec.trial, r.spec.filter, r.spec.calibration.clone(), r.spec.start, r.spec.pooled);
+    let mut best: std::collections::BTreeMap<_, usize> = std::collections::BTreeMap::new();
+    for (i, r) in runs.iter().enumerate() {
+        let cost = |j: usize| {
+            let c = runs[j].outcome_state.best_cost;
+            if c.is_nan() { f64::INFINITY } else { c }
+        };
+        best.entry(unit(r))
+            .and_modify(|b| {
+                if cost(i) < cost(*b) || (cost(i) == cost(*b) && r.spec.restart < runs[*b].spec.restart) {
+                    *b = i;
+                }
+            })
+            .or_insert(i);
+    }
+    let mut kept = vec![false; runs.len()];
+    for i in best.into_values() {
+        kept[i] = true;
+    }
+    kept
 }
 
 /// Validate every run's tuned parameters on the windows of the other half.
 fn run_records(study: &Study, runs: &[GaRunResult], per_method: &mut PerMethod) -> RunRecords {
     let trial_names: Vec<String> = study.trials.iter().map(|t| t.name.clone()).collect();
     let segments: Vec<String> = study.trials[0].segments.iter().map(|s| s.name.clone()).collect();
-    let mut records = RunRecords { parameters: Vec::new(), convergence: Vec::new(), evaluations: Vec::new() };
-    for run in runs {
+    let mut records = RunRecords {
+        parameters: Vec::new(),
+        convergence: Vec::new(),
+        evaluations: Vec::new(),
+        run_validation: Vec::new(),
+    };
+    let kept = kept_runs(runs);
+    for (run, &kept) in runs.iter().zip(&kept) {
         let spec = &run.spec;
         let space = study.space(spec.filter);
         let state = &run.outcome_state;
@@ -176,18 +227,26 @@ fn run_records(study: &Study, runs: &[GaRunResult], per_method: &mut PerMethod) 
             stop: run.stop,
             generations: state.generation,
             evaluations: state.evaluations,
+            restart: spec.restart,
+            kept,
         });
         records.convergence.push(ConvergenceRecord {
             trial: trial_names[spec.trial].clone(),
             filter: spec.filter,
             calibration: spec.calibration.clone(),
             start: spec.start,
+            restart: spec.restart,
             history: state.history.clone(),
         });
-        for (v, e) in study.validate(run).into_iter().enumerate() {
+        let validated = study.validate(run);
+        records.run_validation.push(validated.iter().map(|(t, v, e)| (*t, *v, e.mean_rmse_deg)).collect());
+        if !kept {
+            continue;
+        }
+        for (t, v, e) in validated {
             for (i, s) in e.segments.iter().enumerate() {
                 records.evaluations.push(EvaluationRecord {
-                    trial: trial_names[spec.trial].clone(),
+                    trial: trial_names[t].clone(),
                     filter: spec.filter,
                     calibration: spec.calibration.clone(),
                     opt_start: spec.start,
@@ -286,7 +345,7 @@ fn notes(study: &Study, parameters: &[ParameterSet]) -> Vec<String> {
     )];
     let flagged: Vec<String> = parameters
         .iter()
-        .filter(|p| !p.at_bounds.is_empty())
+        .filter(|p| p.kept && !p.at_bounds.is_empty())
         .map(|p| format!("{} {} start {}: {}", p.filter, p.calibration, p.start, p.at_bounds.join(", ")))
         .collect();
     if !flagged.is_empty() {
@@ -301,7 +360,7 @@ fn notes(study: &Study, parameters: &[ParameterSet]) -> Vec<String> {
 pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
     let segments: Vec<String> = study.trials[0].segments.iter().map(|s| s.name.clone()).collect();
     let mut per_method = PerMethod::new();
-    let RunRecords { parameters, convergence, evaluations } = run_records(study, runs, &mut per_method);
+    let RunRecords { parameters, convergence, evaluations, run_validation } = run_records(study, runs, &mut per_method);
     let baselines = baseline_records(study, &mut per_method);
     let results = aggregate(&per_method, &segments);
     let trials: Vec<_> = (0..study.trials.len()).map(|t| study.trial_summary(t)).collect();
@@ -318,6 +377,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         &stats_filters,
         study.config.statistics.calibration_factor,
     );
+    let verdict = super::verdict::verdict(study, runs, &parameters, &run_validation);
     let notes = notes(study, &parameters);
     StudyResult {
         format_version: STUDY_FORMAT_VERSION,
@@ -330,6 +390,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         table1,
         convergence,
         statistics,
+        verdict,
         notes,
     }
 }

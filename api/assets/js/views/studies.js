@@ -182,6 +182,11 @@ function newStudyForm(trials, ctx, onCreated) {
           seed: Number(data.get("seed")),
           initialisation: data.get("initialisation"),
         };
+        // Tuning (SPEC §16): left empty, the service's defaults.
+        const objective = String(data.get("objective") || "");
+        if (objective) body.objective = objective;
+        const restarts = String(data.get("restarts") || "").trim();
+        if (restarts) body.restarts = Number(restarts);
         const trim = String(data.get("trim") || "").trim();
         if (trim) body.trim = trim.endsWith("%") ? trim : Number(trim);
         for (const name of ["starts", "spacing", "window"]) {
@@ -209,6 +214,9 @@ function newStudyForm(trials, ctx, onCreated) {
     number("generations", 60, 1),
     number("seed", 1, 0),
     h("label", {}, "Initialisation", h("select", { name: "initialisation" }, h("option", { value: "cold" }, "cold (paper)"), h("option", { value: "warm" }, "warm"))),
+    h("label", { title: "window: one GA run per optimisation window (the paper's); pooled: one per filter × calibration, fitted to every window" }, "Objective",
+      h("select", { name: "objective" }, h("option", { value: "" }, "default"), h("option", { value: "window" }, "window (paper)"), h("option", { value: "pooled" }, "pooled"))),
+    optional("restarts", "GA runs per unit of work from derived seeds; the best training fitness is kept", "1", { type: "number", min: 1, max: 64, step: 1 }),
     h("button", { type: "submit" }, "Start study"),
   );
   fitFilters();

@@ -11,9 +11,11 @@ import * as traces from "./traces.js";
 import * as intervals from "./intervals.js";
 import * as convergence from "./convergence.js";
 import * as anova from "./anova.js";
+import * as verdict from "./verdict.js";
 
 const TABS = [
   ["table1", "Table 1", table1.render],
+  ["verdict", "Verdict", verdict.render],
   ["parameters", "Tuned parameters", parameters.renderStudy],
   ["traces", "Angle traces", traces.render],
   ["intervals", "RMSE · 95% CI", intervals.render],
@@ -69,6 +71,7 @@ function protocolText(config) {
   if (p.start_spacing_s !== undefined) parts.push(`spacing ${p.start_spacing_s} s`);
   if (p.window_s !== undefined && p.window_s !== null) parts.push(`window ${p.window_s} s`);
   parts.push(`${config.initialisation || "cold"} initialisation`);
+  parts.push(`objective ${config.objective || "window"}, ${config.restarts || 1} restart(s)`);
   return parts.join(", ");
 }
 

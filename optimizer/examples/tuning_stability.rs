@@ -1,0 +1,155 @@
+//! Do a study's verdicts hold (issue 12.1, SPEC §16)? Run the default study on a trial for
+//! several seeds, cold and warm, under one objective and restart count, and report per
+//! filter the mean training and validation RMSE (over calibrations), their gap, and the
+//! spread (max − min) of the validation mean between seeds.
+//!
+//! Run: `cargo build --release --workspace --examples && target/release/examples/tuning_stability
+//!   [--objective window|pooled] [--restarts K] [--seeds 1-5] [--init cold,warm] [TRIAL_DIR]`
+//! (default: the bundled trial, seeds 1–5, both initialisations, the configuration's defaults).
+
+use std::time::Instant;
+
+use optimizer::filters::FilterKind;
+use optimizer::ga::Cancellation;
+use optimizer::study::{Initialisation, Objective, Study, StudyConfig};
+use optimizer::trial::import::{ImportOptions, import_dir};
+
+struct Args {
+    dir: std::path::PathBuf,
+    seeds: Vec<u64>,
+    inits: Vec<Initialisation>,
+    objective: Option<Objective>,
+    restarts: Option<usize>,
+}
+
+fn parse() -> Result<Args, String> {
+    let mut a = Args {
+        dir: std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"),
+        seeds: (1..=5).collect(),
+        inits: vec![Initialisation::Cold, Initialisation::Warm],
+        objective: None,
+        restarts: None,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(arg) = it.next() {
+        let mut value = || it.next().ok_or(format!("{arg} needs a value"));
+        match arg.as_str() {
+            "--objective" => a.objective = Some(value()?.parse()?),
+            "--restarts" => a.restarts = Some(value()?.parse().map_err(|e| format!("--restarts: {e}"))?),
+            "--seeds" => {
+                let v = value()?;
+                let (lo, hi) = v.split_once('-').unwrap_or((&v, &v));
+                let (lo, hi): (u64, u64) = (
+                    lo.parse().map_err(|e| format!("--seeds: {e}"))?,
+                    hi.parse().map_err(|e| format!("--seeds: {e}"))?,
+                );
+                a.seeds = (lo..=hi).collect();
+            }
+            "--init" => {
+                a.inits = value()?
+                    .split(',')
+                    .map(|s| match s {
+                        "cold" => Ok(Initialisation::Cold),
+                        "warm" => Ok(Initialisation::Warm),
+                        _ => Err(format!("--init: expected cold or warm, found {s:?}")),
+                    })
+                    .collect::<Result<_, _>>()?
+            }
+            _ if !arg.starts_with("--") => a.dir = arg.into(),
+            _ => return Err(format!("unknown flag {arg}")),
+        }
+    }
+    Ok(a)
+}
+
+fn main() {
+    let args = parse().unwrap_or_else(|e| {
+        eprintln!("{e}");
+        std::process::exit(2)
+    });
+    let trial = import_dir(&args.dir, &ImportOptions::default()).unwrap_or_else(|e| {
+        eprintln!("{}: {e:?}", args.dir.display());
+        std::process::exit(1)
+    });
+    let base = StudyConfig::default();
+    let objective = args.objective.unwrap_or(base.objective);
+    let restarts = args.restarts.unwrap_or(base.restarts);
+    println!(
+        "trial {}, objective {}, {} restart(s), seeds {:?}, population {}, {} generations",
+        trial.name,
+        objective.name(),
+        restarts,
+        args.seeds,
+        base.ga.population,
+        base.ga.generations
+    );
+    for &init in &args.inits {
+        // filter → per seed (training, validation), each the mean over calibrations.
+        let mut per_filter: Vec<(FilterKind, Vec<(f64, f64)>)> = Vec::new();
+        let mut wall = Vec::new();
+        for &seed in &args.seeds {
+            let config = StudyConfig { seed, initialisation: init, objective, restarts, ..StudyConfig::default() };
+            let study = Study::new(vec![trial.clone()], config).expect("valid study");
+            let started = Instant::now();
+            let result = study.run_all(&|_| {}, &Cancellation::new()).expect("not cancelled");
+            let elapsed = started.elapsed().as_secs_f64();
+            let evaluations: usize = result.parameters.iter().map(|p| p.evaluations).sum();
+            wall.push((elapsed, evaluations as f64 / elapsed));
+            for &filter in &study.config.filters {
+                let rows: Vec<_> = result.verdict.rows.iter().filter(|r| r.filter == filter.name()).collect();
+                let n = rows.len() as f64;
+                let training = rows.iter().map(|r| r.training_rmse_deg).sum::<f64>() / n;
+                let validation = rows.iter().map(|r| r.validation_rmse_deg).sum::<f64>() / n;
+                match per_filter.iter_mut().find(|(f, _)| *f == filter) {
+                    Some((_, v)) => v.push((training, validation)),
+                    None => per_filter.push((filter, vec![(training, validation)])),
+                }
+            }
+        }
+        let init_name = match init {
+            Initialisation::Cold => "cold",
+            Initialisation::Warm => "warm",
+        };
+        println!(
+            "\n{init_name}: validation RMSE (deg, mean over calibrations) per seed; train/gap are means over seeds"
+        );
+        println!(
+            "{:<14} {:>40} {:>7} {:>7} {:>7} {:>8}",
+            "filter", "validation per seed", "mean", "train", "gap", "spread"
+        );
+        for (filter, v) in &per_filter {
+            let vals: Vec<f64> = v.iter().map(|x| x.1).collect();
+            let mean = vals.iter().sum::<f64>() / vals.len() as f64;
+            let train = v.iter().map(|x| x.0).sum::<f64>() / v.len() as f64;
+            let spread = vals.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                - vals.iter().cloned().fold(f64::INFINITY, f64::min);
+            let per_seed: Vec<String> = vals.iter().map(|x| format!("{x:.2}")).collect();
+            println!(
+                "{:<14} {:>40} {:>7.3} {:>7.3} {:>7.3} {:>8.3}",
+                filter.name(),
+                per_seed.join(" "),
+                mean,
+                train,
+                mean - train,
+                spread
+            );
+        }
+        let first3: Vec<String> = per_filter
+            .iter()
+            .map(|(f, v)| {
+                let vals: Vec<f64> = v.iter().take(3).map(|x| x.1).collect();
+                let s = vals.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                    - vals.iter().cloned().fold(f64::INFINITY, f64::min);
+                format!("{} {s:.3}", f.name())
+            })
+            .collect();
+        println!("spread over the first three seeds: {}", first3.join(", "));
+        let (t, e): (Vec<f64>, Vec<f64>) = wall.into_iter().unzip();
+        println!(
+            "wall time per study {:.2} s (mean), GA evaluations/s {:.0} (mean), {} threads",
+            t.iter().sum::<f64>() / t.len() as f64,
+            e.iter().sum::<f64>() / e.len() as f64,
+            rayon::current_num_threads()
+        );
+    }
+}

@@ -1,0 +1,187 @@
+//! Tuning whose verdicts hold (SPEC §16): the paper's objective with one restart is exactly
+//! the single GA run per window it always was; restarts keep the best training fitness; the
+//! pooled objective's fitness is the mean over every optimisation window; every mode gives the
+//! same numbers at any thread count and resumes exactly; the verdict's intervals hold their
+//! means and say which differences are resolved.
+
+use std::path::Path;
+
+use optimizer::filters::{FilterKind, evaluate};
+use optimizer::ga::{Cancellation, Control, FilterProblem, GaConfig, GaState, GeneticAlgorithm, NoObserver};
+use optimizer::numeric::SeededRng;
+use optimizer::study::{Objective, Study, StudyConfig, StudyOverrides};
+use optimizer::trial::Trial;
+use optimizer::trial::import::{ImportOptions, import_dir};
+
+fn bundled() -> Trial {
+    import_dir(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"), &ImportOptions::default())
+        .unwrap()
+}
+
+fn small(filters: &[FilterKind], calibrations: &[&str]) -> StudyConfig {
+    StudyConfig {
+        filters: filters.to_vec(),
+        calibrations: calibrations.iter().map(|s| s.to_string()).collect(),
+        ga: GaConfig { population: 12, generations: 4, ..GaConfig::default() },
+        seed: 3,
+        ..StudyConfig::default()
+    }
+}
+
+#[test]
+fn window_objective_with_one_restart_is_the_single_ga_run_per_window_of_the_paper() {
+    let trial = bundled();
+    let config = small(&[FilterKind::Local], &["cal2"]);
+    assert_eq!((config.objective, config.restarts), (Objective::Window, 1), "the paper's is the configuration default");
+    let study = Study::new(vec![trial.clone()], config.clone()).unwrap();
+    let r = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    assert_eq!(r.parameters.len(), 6);
+    // Rebuilt by hand the way every study ran before objectives and restarts existed: one GA
+    // run per optimisation window, its stream derived from (seed, trial, filter, calibration, start).
+    for (start, p) in r.parameters.iter().enumerate() {
+        let window = study.layout(0).optimisation[start];
+        let problem = FilterProblem {
+            data: study.prepared(0, "cal2"),
+            space: study.space(FilterKind::Local),
+            conventions: config.conventions,
+            run: study.run_of(&window),
+        };
+        let ga = GeneticAlgorithm::new(config.ga.clone());
+        let s = start.to_string();
+        let rng = SeededRng::derived(config.seed, &["ga", &trial.name, "local", "cal2", &s]);
+        let out = ga.run(&problem, ga.init(&problem, rng, &[]), &mut NoObserver, &Cancellation::new());
+        assert_eq!((p.start, p.restart, p.kept), (start, 0, true));
+        assert_eq!(p.training_rmse_deg.to_bits(), out.state.best_cost.to_bits(), "start {start}");
+        assert_eq!(p.values, study.space(FilterKind::Local).params(&out.state.best_genes));
+    }
+}
+
+#[test]
+fn restarts_keep_the_best_training_fitness_and_restart_zero_is_the_single_run() {
+    let one = Study::new(vec![bundled()], small(&[FilterKind::Local], &["cal1"])).unwrap();
+    let one = one.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    let three = Study::new(vec![bundled()], StudyConfig { restarts: 3, ..small(&[FilterKind::Local], &["cal1"]) })
+        .unwrap()
+        .run_all(&|_| {}, &Cancellation::new())
+        .unwrap();
+    assert_eq!(three.parameters.len(), 18);
+    for (start, single) in one.parameters.iter().enumerate() {
+        let unit: Vec<_> = three.parameters.iter().filter(|p| p.start == start).collect();
+        assert_eq!(unit.iter().map(|p| p.restart).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(unit[0].training_rmse_deg, single.training_rmse_deg, "restart 0 draws the single run's stream");
+        assert_ne!(unit[1].training_rmse_deg, unit[0].training_rmse_deg, "restarts draw their own streams");
+        let best = unit.iter().map(|p| p.training_rmse_deg).fold(f64::INFINITY, f64::min);
+        let kept: Vec<_> = unit.iter().filter(|p| p.kept).collect();
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].training_rmse_deg, best);
+    }
+    // Only the kept runs are validated into Table 1: still 36 evaluations per filter × calibration.
+    assert_eq!(three.evaluations.len(), 36 * 4);
+    let row = &three.verdict.rows[0];
+    assert_eq!(row.restarts, 3);
+    assert!(row.restart_training_spread_deg > 0.0 && row.restart_validation_spread_deg > 0.0, "{row:?}");
+    assert!(row.training_rmse_deg <= one.verdict.rows[0].training_rmse_deg + 1e-12);
+}
+
+#[test]
+fn pooled_fitness_is_the_mean_over_every_optimisation_window_and_validates_everywhere() {
+    let config = StudyConfig { objective: Objective::Pooled, ..small(&[FilterKind::Local], &["cal3"]) };
+    let study = Study::new(vec![bundled()], config.clone()).unwrap();
+    assert_eq!(study.ga_runs().len(), 1);
+    let r = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    let p = &r.parameters[0];
+    let data = study.prepared(0, "cal3");
+    let windows = &study.layout(0).optimisation;
+    let by_hand = windows
+        .iter()
+        .map(|w| evaluate(data, &p.values, &config.conventions, study.run_of(w)).mean_rmse_deg)
+        .sum::<f64>()
+        / windows.len() as f64;
+    assert!((p.training_rmse_deg - by_hand).abs() < 1e-9, "{} vs {by_hand}", p.training_rmse_deg);
+    // One parameter set, validated on the six validation windows.
+    assert_eq!(r.evaluations.len(), 6 * 4);
+    assert!(r.evaluations.iter().all(|e| e.opt_start == 0));
+}
+
+/// The whole result of `config` on `threads` threads, as JSON.
+fn result_on(threads: usize, config: &StudyConfig) -> serde_json::Value {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let study = Study::new(vec![bundled()], config.clone()).unwrap();
+        serde_json::to_value(study.run_all(&|_| {}, &Cancellation::new()).unwrap()).unwrap()
+    })
+}
+
+#[test]
+fn pooled_restarts_give_the_same_numbers_at_any_thread_count_and_resume_exactly() {
+    let config =
+        StudyConfig { objective: Objective::Pooled, restarts: 2, ..small(&[FilterKind::Local], &["cal1", "cal4"]) };
+    let one = result_on(1, &config);
+    assert_eq!(one, result_on(3, &config));
+    // The durable-job path: each run interrupted after generation 2, saved as JSON, resumed.
+    let study = Study::new(vec![bundled()], config).unwrap();
+    assert_eq!(study.ga_runs().len(), 4);
+    let mut results = Vec::new();
+    for spec in study.ga_runs().iter().rev() {
+        let cancel = Cancellation::new();
+        let mut saved = String::new();
+        let mut observer = |s: &GaState| {
+            saved = serde_json::to_string(s).unwrap();
+            if s.generation == 2 {
+                cancel.cancel();
+            }
+            Control::Continue
+        };
+        let stopped = *study.run_ga(spec, None, &mut observer, &cancel).unwrap_err();
+        assert_eq!(stopped.generation, 2);
+        let restored: GaState = serde_json::from_str(&saved).unwrap();
+        results.push(study.run_ga(spec, Some(restored), &mut NoObserver, &Cancellation::new()).unwrap());
+    }
+    assert_eq!(serde_json::to_value(study.assemble(results)).unwrap(), one);
+}
+
+#[test]
+fn verdict_intervals_hold_their_means_and_resolved_means_the_interval_excludes_zero() {
+    let study =
+        Study::new(vec![bundled()], small(&[FilterKind::Local, FilterKind::Markovian], &["cal1", "cal3"])).unwrap();
+    let r = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    let v = &r.verdict;
+    assert_eq!((v.bootstrap_unit.as_str(), v.rows.len(), v.differences.len()), ("window", 4, 4));
+    for row in &v.rows {
+        // The validation mean is Table 1's mean row.
+        let table = r
+            .results
+            .iter()
+            .find(|x| x.filter == row.filter && x.calibration == row.calibration && x.segment == "mean")
+            .unwrap();
+        assert!((row.validation_rmse_deg - table.rmse_deg_mean).abs() < 1e-9);
+        let training: Vec<f64> = r
+            .parameters
+            .iter()
+            .filter(|p| p.filter.name() == row.filter && p.calibration == row.calibration)
+            .map(|p| p.training_rmse_deg)
+            .collect();
+        assert!((row.training_rmse_deg - training.iter().sum::<f64>() / training.len() as f64).abs() < 1e-12);
+        assert!(row.ci_low_deg < row.validation_rmse_deg && row.validation_rmse_deg < row.ci_high_deg, "{row:?}");
+        assert_eq!((row.restarts, row.restart_training_spread_deg), (1, 0.0));
+    }
+    for d in &v.differences {
+        assert!(d.ci_low_deg <= d.ci_high_deg);
+        assert_eq!(d.resolved, d.ci_low_deg > 0.0 || d.ci_high_deg < 0.0);
+    }
+    // Seeded from the study seed: the same study gives the same intervals.
+    let again = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    assert_eq!(again.verdict, r.verdict);
+}
+
+#[test]
+fn objective_and_restarts_come_through_the_one_override_path_and_are_checked() {
+    let o: StudyOverrides = serde_json::from_str(r#"{"objective": "pooled", "restarts": 4}"#).unwrap();
+    let c = o.applied_to(None);
+    assert_eq!((c.objective, c.restarts), (Objective::Pooled, 4));
+    assert!(serde_json::from_str::<StudyOverrides>(r#"{"objective": "best"}"#).is_err());
+    let bad = StudyConfig { restarts: 0, ..StudyConfig::default() };
+    let fields: Vec<String> = bad.check().into_iter().map(|p| p.field).collect();
+    assert_eq!(fields, ["restarts"]);
+    assert_eq!(StudyOverrides::flag_for("restarts"), Some("--restarts"));
+}
