@@ -17,6 +17,7 @@ use crate::trial::{PhysicalImu, SagittalMapping, Trial};
 
 /// How the gyro angle is initialised at a window start (a pinned convention, SPEC §6).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum InitialAngle {
     /// The accelerometer angle at the start sample (the paper's choice).
@@ -28,6 +29,7 @@ pub enum InitialAngle {
 
 /// Settings of the input computation.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct InputConfig {
     /// g in the reliability test, m/s² (default 9.81).
@@ -49,6 +51,7 @@ impl Default for InputConfig {
 
 /// The per-sample inputs of one segment.
 #[derive(Clone, Debug, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SegmentInputs {
     pub name: String,
     /// θa, degrees.
@@ -65,6 +68,7 @@ pub struct SegmentInputs {
 
 /// The per-sample inputs of one joint sensor.
 #[derive(Clone, Debug, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JointInputs {
     pub name: String,
     pub proximal: usize,
@@ -77,6 +81,7 @@ pub struct JointInputs {
 
 /// All inputs of a trial under one calibration.
 #[derive(Clone, Debug, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FilterInputs {
     /// T = 1/fs, seconds.
     pub dt: f64,

@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 
 /// One segment's scores over a window.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SegmentScore {
     /// √(mean (θ̂ − θ_ref)²), degrees.
     pub rmse_deg: f64,
@@ -16,6 +17,7 @@ pub struct SegmentScore {
 
 /// The scores of one evaluation (one filter, one window, one parameter vector).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Evaluation {
     pub segments: Vec<SegmentScore>,
     /// Mean over segments of the RMSE: the GA's fitness.

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 /// Which half of the trimmed trial.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum Half {
     /// The first half: GA runs tune on its windows.
@@ -26,6 +27,7 @@ pub const MAX_SECONDS: f64 = 86_400.0;
 
 /// The protocol's timing, all configurable (defaults are the paper's).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct Protocol {
     /// Seconds discarded at the start and at the end of the trial (10).
@@ -60,6 +62,7 @@ impl Default for Protocol {
 
 /// One window: samples `start..end` of the trial, inside `half_start..half_end`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Window {
     pub half: Half,
     /// Index of the start point within its half, 0-based.
@@ -83,6 +86,7 @@ impl Window {
 
 /// The resolved layout of a protocol on a trial of `n` samples at `fs`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Layout {
     pub window_samples: usize,
     pub optimisation: Vec<Window>,

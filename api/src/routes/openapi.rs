@@ -1,10 +1,11 @@
 //! The OpenAPI 3.1 document at `GET /api/openapi.json`.
 //!
-//! Paths and the service's own types come from utoipa derives (`#[utoipa::path]` on each
-//! handler, `ToSchema` on the records). The optimizer's result types cannot derive
-//! `ToSchema` — the optimizer crate knows nothing of HTTP — so their schemas are written
-//! here by hand, field by field as they serialise, and the result endpoints' responses are
-//! pointed at them. A test checks every path of the router appears in the document.
+//! Paths and every schema come from utoipa derives: `#[utoipa::path]` on each handler,
+//! `IntoParams` on the query types (declared `in: query`), `ToSchema` on the service's records
+//! and on the optimizer's serde types (its `openapi` feature, which this crate enables). The
+//! result endpoints serve stored JSON; their schemas are the `*Part` types below, made of the
+//! same optimizer types. Tests check every path of the router appears in the document and
+//! that an independent validator accepts it.
 
 use std::sync::OnceLock;
 
@@ -16,6 +17,14 @@ use super::{health, parameters, studies, trials};
 use crate::error::{ErrorBody, ErrorDetail};
 use crate::events::StudyEvent;
 use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, TrialRecord};
+use optimizer::stats::RmAnova;
+use optimizer::study::result::ConvergenceRecord;
+use optimizer::study::statistics::StudyStatistics;
+use optimizer::study::table::Table1;
+use optimizer::study::{
+    BaselineRecord, ConfigProblem, EvaluationRecord, ParameterSet, ResultRow, StudyConfig, StudyResult,
+};
+use optimizer::trial::problems::Problem;
 
 #[derive(OpenApi)]
 #[openapi(
@@ -41,6 +50,9 @@ use crate::store::{GaRunRecord, Progress, RunStatus, StudyRecord, StudyState, Tr
         ErrorBody, ErrorDetail, TrialRecord, StudyRecord, StudyState, Progress, GaRunRecord, RunStatus, StudyEvent,
         studies::CreateStudyRequest, studies::StudyCreated, crate::service::traces::TraceResponse, crate::service::traces::SegmentTrace,
         parameters::TunedParameters, health::Health,
+        StudyResult, StudyConfig, ParameterSet, ResultRow, EvaluationRecord, BaselineRecord, Table1, ConvergenceRecord,
+        StudyStatistics, RmAnova, Problem, ConfigProblem,
+        ParametersPart, ResultsPart, EvaluationsPart, StatisticsPart, ConvergencePart,
     )),
     modifiers(&BearerToken),
     tags(
@@ -67,181 +79,46 @@ impl utoipa::Modify for BearerToken {
     }
 }
 
-fn reference(name: &str) -> Value {
-    json!({"$ref": format!("#/components/schemas/{name}")})
+/// The body of `GET /api/studies/{id}/parameters`.
+// Schema only: the handler serves the stored JSON of this shape without building one.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+pub(crate) struct ParametersPart {
+    pub parameters: Vec<ParameterSet>,
 }
 
-fn array_of(name: &str) -> Value {
-    json!({"type": "array", "items": reference(name)})
+/// The JSON body of `GET /api/studies/{id}/results`.
+// Schema only: the handler serves the stored JSON of this shape without building one.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+pub(crate) struct ResultsPart {
+    pub results: Vec<ResultRow>,
+    pub table1: Table1,
 }
 
-fn object(properties: Value, required: &[&str], description: &str) -> Value {
-    json!({"type": "object", "description": description, "properties": properties, "required": required})
+/// The body of `GET /api/studies/{id}/evaluations`.
+// Schema only: the handler serves the stored JSON of this shape without building one.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+pub(crate) struct EvaluationsPart {
+    pub evaluations: Vec<EvaluationRecord>,
+    pub baselines: Vec<BaselineRecord>,
 }
 
-/// Schemas of the optimizer's serde types, as they serialise.
-fn optimizer_schemas() -> Vec<(&'static str, Value)> {
-    let num = json!({"type": "number"});
-    let int = json!({"type": "integer", "minimum": 0});
-    let string = json!({"type": "string"});
-    let filter = json!({"type": "string", "enum": ["local", "matricial", "markovian", "complementary"]});
-    vec![
-        (
-            "Problem",
-            object(
-                json!({"file": string, "field": string, "column": string,
-                       "rows": {"type": "array", "items": int, "description": "1-based rows, header = row 1 (first few)"},
-                       "more_rows": int, "message": string}),
-                &["file", "message"],
-                "One problem found in a trial, as `kftune validate --json` lists it",
-            ),
-        ),
-        (
-            "ConfigProblem",
-            object(
-                json!({"field": string, "message": string}),
-                &["field", "message"],
-                "A problem with a study request, naming the field",
-            ),
-        ),
-        (
-            "StudyConfig",
-            object(
-                json!({
-                    "filters": {"type": "array", "items": filter},
-                    "calibrations": {"type": "array", "items": string, "description": "empty: all of the trial's"},
-                    "seed": {"type": "integer", "minimum": 0},
-                    "ga": {"type": "object", "description": "population, generations, tournament_size, crossover_probability, crossover_eta, mutation_probability, mutation_eta, elites, target, stagnation_generations, stagnation_tolerance, time_limit_s"},
-                    "protocol": {"type": "object", "description": "trim_s, start_count, start_spacing_s, window_s, min_window_s"},
-                    "initialisation": {"type": "string", "enum": ["cold", "warm"]},
-                    "conventions": {"type": "object", "description": "unreliable (skip|zero), p0 {p_theta, p_b}, initial_angle, gravity, gating, integration"},
-                    "bounds": {"type": "object", "description": "GA bounds per parameter"},
-                    "tune_p_theta": {"type": "boolean"},
-                    "statistics": {"type": "object", "description": "calibration_factor (by_group|all_levels), filters"}
-                }),
-                &[],
-                "Everything that defines a study besides its trials; every field optional (defaults as `kftune tune`)",
-            ),
-        ),
-        (
-            "ParameterSet",
-            object(
-                json!({"trial": string, "filter": filter, "calibration": string, "start": int,
-                       "training_rmse_deg": num,
-                       "values": {"type": "object", "description": "FilterParams: {filter, segments: [...], sigma2_e, zeta, p_theta} as the filter has them"},
-                       "at_bounds": {"type": "array", "items": string, "description": "values on a bound that binds (the bound, not the data, decided them)"},
-                       "insensitive_at_bounds": {"type": "array", "items": string, "description": "values on a bound the cost does not depend on"},
-                       "stop": {"type": "string", "enum": ["generations", "target", "stagnation", "time", "cancelled"]},
-                       "generations": int, "evaluations": int}),
-                &["trial", "filter", "calibration", "start", "training_rmse_deg", "values"],
-                "One tuned parameter set (one GA run)",
-            ),
-        ),
-        (
-            "ResultRow",
-            object(
-                json!({"filter": {"type": "string", "description": "a filter or a baseline (gyro-only, accel-only)"},
-                       "calibration": string, "segment": {"type": "string", "description": "a segment or `mean`"},
-                       "rmse_deg_mean": num, "rmse_deg_sd": num, "me_deg_mean": num, "accel_fraction_mean": num, "n": int}),
-                &["filter", "calibration", "segment", "rmse_deg_mean", "rmse_deg_sd", "me_deg_mean"],
-                "Validation metrics aggregated over one method × calibration × segment",
-            ),
-        ),
-        (
-            "EvaluationRecord",
-            object(
-                json!({"trial": string, "filter": filter, "calibration": string, "opt_start": int, "val_start": int,
-                       "segment": string, "rmse_deg": num, "me_deg": num, "accel_fraction": num}),
-                &["filter", "calibration", "opt_start", "val_start", "segment", "rmse_deg", "me_deg", "accel_fraction"],
-                "One validation of one parameter set on one segment",
-            ),
-        ),
-        (
-            "BaselineRecord",
-            object(
-                json!({"trial": string, "baseline": {"type": "string", "enum": ["gyro-only", "accel-only"]},
-                       "calibration": string, "val_start": int, "segment": string, "rmse_deg": num, "me_deg": num}),
-                &["baseline", "calibration", "val_start", "segment", "rmse_deg", "me_deg"],
-                "A baseline on one validation window and segment",
-            ),
-        ),
-        (
-            "Table1",
-            object(
-                json!({"columns": {"type": "array", "items": {"type": "object", "properties": {"method": string, "calibration": string, "group": string}}},
-                       "rows": {"type": "array", "items": {"type": "object", "properties": {"label": string,
-                           "cells": {"type": "array", "items": {"type": "object", "properties": {"mean": num, "sd": num}}}}}}}),
-                &["columns", "rows"],
-                "Table 1: rows = segments, mean, accel use; columns = method × calibration",
-            ),
-        ),
-        (
-            "StudyStatistics",
-            object(
-                json!({"subjects": {"type": "string", "enum": ["combinations", "trials"]},
-                       "calibration_factor": {"type": "string", "enum": ["by_group", "all_levels"]},
-                       "factors": {"type": "array", "items": string}, "filters": {"type": "array", "items": filter},
-                       "anova": {"type": ["object", "null"], "description": "RmAnova: effects (F, df, p, partial η²), sphericity (Mauchly W, χ², p, GG/HF ε), marginal means with 95% CI, Bonferroni pairwise comparisons, notes"},
-                       "unavailable": {"type": ["string", "null"]}, "notes": {"type": "array", "items": string}}),
-                &["subjects", "factors", "filters", "notes"],
-                "The repeated-measures ANOVA of the validation RMSEs (SPEC §8.2–8.3)",
-            ),
-        ),
-        (
-            "ConvergenceRecord",
-            object(
-                json!({"trial": string, "filter": filter, "calibration": string, "start": int,
-                       "history": {"type": "array", "items": {"type": "object", "properties": {
-                           "generation": int, "best_cost": {"type": ["number", "null"]}, "mean_cost": {"type": ["number", "null"]}, "evaluations": int}}}}),
-                &["filter", "calibration", "start", "history"],
-                "Best and mean cost per generation of one GA run",
-            ),
-        ),
-        (
-            "StudyResult",
-            object(
-                json!({"format_version": int, "config": reference("StudyConfig"),
-                       "trials": {"type": "array", "items": {"type": "object", "description": "name, samples, sample_rate_hz, duration_s, segments, joints, calibrations, layout"}},
-                       "parameters": array_of("ParameterSet"), "results": array_of("ResultRow"),
-                       "evaluations": array_of("EvaluationRecord"), "baselines": array_of("BaselineRecord"),
-                       "table1": reference("Table1"), "convergence": array_of("ConvergenceRecord"),
-                       "statistics": reference("StudyStatistics"), "notes": {"type": "array", "items": string}}),
-                &[
-                    "format_version",
-                    "config",
-                    "trials",
-                    "parameters",
-                    "results",
-                    "evaluations",
-                    "baselines",
-                    "table1",
-                    "convergence",
-                    "statistics",
-                    "notes",
-                ],
-                "The whole result: the document `kftune tune --json` writes (SPEC §13)",
-            ),
-        ),
-    ]
+/// The body of `GET /api/studies/{id}/statistics`.
+// Schema only: the handler serves the stored JSON of this shape without building one.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+pub(crate) struct StatisticsPart {
+    pub statistics: StudyStatistics,
 }
 
-/// Point the result endpoints' JSON responses at the hand-written schemas.
-fn result_responses() -> Vec<(&'static str, Value)> {
-    let wrap = |pairs: &[(&str, Value)]| {
-        let props: serde_json::Map<String, Value> = pairs.iter().map(|(k, v)| (k.to_string(), v.clone())).collect();
-        json!({"type": "object", "properties": props, "required": pairs.iter().map(|(k, _)| *k).collect::<Vec<_>>()})
-    };
-    vec![
-        ("/api/studies/{id}/result", reference("StudyResult")),
-        ("/api/studies/{id}/parameters", wrap(&[("parameters", array_of("ParameterSet"))])),
-        ("/api/studies/{id}/results", wrap(&[("results", array_of("ResultRow")), ("table1", reference("Table1"))])),
-        (
-            "/api/studies/{id}/evaluations",
-            wrap(&[("evaluations", array_of("EvaluationRecord")), ("baselines", array_of("BaselineRecord"))]),
-        ),
-        ("/api/studies/{id}/statistics", wrap(&[("statistics", reference("StudyStatistics"))])),
-        ("/api/studies/{id}/convergence", wrap(&[("convergence", array_of("ConvergenceRecord"))])),
-    ]
+/// The body of `GET /api/studies/{id}/convergence`.
+// Schema only: the handler serves the stored JSON of this shape without building one.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+pub(crate) struct ConvergencePart {
+    pub convergence: Vec<ConvergenceRecord>,
 }
 
 /// The document as JSON (built once).
@@ -249,18 +126,6 @@ pub fn openapi_json() -> &'static Value {
     static DOC: OnceLock<Value> = OnceLock::new();
     DOC.get_or_init(|| {
         let mut doc = serde_json::to_value(ApiDoc::openapi()).expect("the OpenAPI document serialises");
-        let schemas = &mut doc["components"]["schemas"];
-        for (name, schema) in optimizer_schemas() {
-            schemas[name] = schema;
-        }
-        for (path, schema) in result_responses() {
-            doc["paths"][path]["get"]["responses"]["200"]["content"]["application/json"]["schema"] = schema;
-        }
-        // 422 bodies carry problems of these kinds.
-        doc["components"]["schemas"]["ErrorDetail"]["properties"]["problems"]["items"] =
-            json!({"oneOf": [reference("Problem"), reference("ConfigProblem")]});
-        doc["components"]["schemas"]["CreateStudyRequest"]["properties"]["config"] =
-            json!({"oneOf": [reference("StudyConfig"), {"type": "null"}]});
         doc["paths"]["/api/studies"]["post"]["requestBody"]["content"]["application/json"]["example"] =
             studies::example_request();
         doc["security"] = json!([{}, {"bearer": []}]);

@@ -13,6 +13,7 @@ use crate::store::ParameterQuery;
 /// Filters (all optional).
 #[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ParametersQuery {
     /// `local`, `matricial`, `markovian`, `complementary`.
     pub filter: Option<String>,

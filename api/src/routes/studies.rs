@@ -40,10 +40,8 @@ pub struct CreateStudyRequest {
     /// Trial ids (several make a multi-trial study, trials as subjects).
     pub trials: Vec<i64>,
     /// A whole `StudyConfig` (the `config` object of a result); fields left out keep their defaults.
-    #[schema(value_type = Option<Object>)]
     pub config: Option<StudyConfig>,
     /// `local`, `matricial`, `markovian`, `complementary`.
-    #[schema(value_type = Option<Vec<String>>)]
     pub filters: Option<Vec<FilterKind>>,
     /// Calibration names (file stems); default all of the trial's.
     pub calibrations: Option<Vec<String>>,
@@ -54,13 +52,10 @@ pub struct CreateStudyRequest {
     pub seed: Option<u64>,
     /// A whole protocol (trim_s, trim_percent, start_count, start_spacing_s, window_s,
     /// min_window_s); `trim`, `starts`, `spacing` and `window` apply after it.
-    #[schema(value_type = Option<Object>)]
     pub protocol: Option<Protocol>,
     /// `cold` (the paper's) or `warm`.
-    #[schema(value_type = Option<String>)]
     pub initialisation: Option<Initialisation>,
     /// `skip` (default) or `zero` (the paper's pseudo-code).
-    #[schema(value_type = Option<String>)]
     pub unreliable: Option<Unreliable>,
     /// Let the GA tune p_θ too.
     pub tune_p_theta: Option<bool>,
@@ -234,7 +229,7 @@ pub async fn events(
 /// The whole result document, the same as `kftune tune --json` writes.
 #[utoipa::path(get, path = "/api/studies/{id}/result", tag = "results",
     params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, description = "StudyResult", body = Object), (status = 404, body = ErrorBody),
+    responses((status = 200, description = "StudyResult", body = optimizer::study::StudyResult), (status = 404, body = ErrorBody),
         (status = 409, description = "Not completed", body = ErrorBody)))]
 pub async fn result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
     let (_, json) = results::document(&state, parse_id(&id, "study")?).await?;
@@ -245,7 +240,7 @@ pub async fn result(State(state): State<AppState>, Path(id): Path<String>) -> Re
 /// training_rmse_deg, values, …).
 #[utoipa::path(get, path = "/api/studies/{id}/parameters", tag = "results",
     params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = Object), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = super::openapi::ParametersPart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn parameters(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
     Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["parameters"]).await?))
 }
@@ -253,6 +248,7 @@ pub async fn parameters(State(state): State<AppState>, Path(id): Path<String>) -
 /// Query of the results endpoint.
 #[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ResultsQuery {
     /// `json` (default) or `csv`.
     pub format: Option<String>,
@@ -264,7 +260,7 @@ pub struct ResultsQuery {
 /// (`&table=evaluations` or `&table=baselines` for those rows instead).
 #[utoipa::path(get, path = "/api/studies/{id}/results", tag = "results",
     params(("id" = i64, Path, description = "Study id"), ResultsQuery),
-    responses((status = 200, body = Object, content_type = "application/json"),
+    responses((status = 200, body = super::openapi::ResultsPart, content_type = "application/json"),
         (status = 200, description = "CSV", body = String, content_type = "text/csv"),
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn results(
@@ -301,7 +297,7 @@ pub async fn results(
 /// Every validation evaluation: `{evaluations: [EvaluationRecord], baselines: [BaselineRecord]}`.
 #[utoipa::path(get, path = "/api/studies/{id}/evaluations", tag = "results",
     params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = Object), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = super::openapi::EvaluationsPart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn evaluations(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
     Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["evaluations", "baselines"]).await?))
 }
@@ -309,7 +305,7 @@ pub async fn evaluations(State(state): State<AppState>, Path(id): Path<String>) 
 /// The repeated-measures ANOVA: `{statistics: StudyStatistics}`.
 #[utoipa::path(get, path = "/api/studies/{id}/statistics", tag = "results",
     params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = Object), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = super::openapi::StatisticsPart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn statistics(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
     Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["statistics"]).await?))
 }
@@ -317,7 +313,7 @@ pub async fn statistics(State(state): State<AppState>, Path(id): Path<String>) -
 /// GA convergence (best and mean cost per generation of every run): `{convergence: [...]}`.
 #[utoipa::path(get, path = "/api/studies/{id}/convergence", tag = "results",
     params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = Object), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = super::openapi::ConvergencePart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn convergence(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
     Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["convergence"]).await?))
 }
@@ -325,6 +321,7 @@ pub async fn convergence(State(state): State<AppState>, Path(id): Path<String>) 
 /// Query of the traces endpoint.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct TraceQuery {
     /// The filter whose tuned parameters are traced.
     pub filter: String,

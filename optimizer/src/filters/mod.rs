@@ -29,6 +29,7 @@ pub const LANES: usize = 8;
 
 /// The baselines that need no tuning.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "kebab-case")]
 pub enum Baseline {
     /// θ̂ = θg: the integrated gyroscope from the run's start.
@@ -69,6 +70,7 @@ pub fn evaluate_many(data: &PreparedInputs, params: &[FilterParams], conv: &Conv
 
 /// The per-sample output of one run, for plots.
 #[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Trace {
     /// First sample of the run (`init`); sample `k` of the trial is index `k − first_sample`.
     pub first_sample: usize,

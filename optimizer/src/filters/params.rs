@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 /// The filters kftune tunes. Lower-case names are the CLI/API contract (SPEC §13).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum FilterKind {
     /// One independent two-state filter per segment.
@@ -59,6 +60,7 @@ impl std::str::FromStr for FilterKind {
 
 /// The error-state model of one segment: process noises, correlation time, accelerometer noise.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct SegmentModel {
     /// σ²g, deg²/s.
@@ -73,6 +75,7 @@ pub struct SegmentModel {
 
 /// A segment's model with its own accelerometer threshold (Local and Matricial).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct GatedSegmentModel {
     #[serde(flatten)]
@@ -83,6 +86,7 @@ pub struct GatedSegmentModel {
 
 /// One segment of the complementary filter.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct ComplementarySegment {
     /// κ ∈ (0, 1]: the fraction of the accelerometer–estimate difference taken at a reliable step.
@@ -93,6 +97,7 @@ pub struct ComplementarySegment {
 
 /// A filter's tunable parameters. Segment and joint vectors follow the trial's order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "filter", rename_all = "lowercase", deny_unknown_fields)]
 pub enum FilterParams {
     Local {
@@ -213,6 +218,7 @@ impl FilterParams {
 
 /// What the filters do with an accelerometer that fails the reliability test.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Unreliable {
     /// Leave its row out (only the prediction runs when no row is left) — the paper's prose.
@@ -224,6 +230,7 @@ pub enum Unreliable {
 
 /// The initial covariance P₀ = diag(p_θ, p_b) per segment.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct InitialCovariance {
     /// deg² (default 4: a 2° standard deviation, the typical error of an accelerometer angle
@@ -242,6 +249,7 @@ impl Default for InitialCovariance {
 /// The conventions that change results by tenths of a degree (SPEC §6); fixed, documented
 /// and reported with every result.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields)]
 pub struct Conventions {
     #[serde(default)]
@@ -264,6 +272,7 @@ pub struct Conventions {
 
 /// The reliability comparison, `ρ ≤ ζ` throughout (the paper mixes ≤ and <).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum GatingRule {
     #[default]
     #[serde(rename = "rho <= zeta")]
@@ -272,6 +281,7 @@ pub enum GatingRule {
 
 /// The gyro integration rule (see [`crate::inputs`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum IntegrationRule {
     #[default]
     #[serde(rename = "trapezoidal")]

@@ -25,6 +25,7 @@ use crate::numeric::rng::RngState;
 
 /// GA settings (see the module documentation for the defaults and why).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct GaConfig {
     pub population: usize,
@@ -112,10 +113,13 @@ impl GaConfig {
 
 /// Best and mean cost after one generation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GenerationRecord {
     pub generation: usize,
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     #[serde(with = "cost_json")]
     pub best_cost: f64,
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     #[serde(with = "cost_json")]
     pub mean_cost: f64,
     pub evaluations: usize,
@@ -123,15 +127,18 @@ pub struct GenerationRecord {
 
 /// Everything needed to continue a run exactly: save it after any generation and resume.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GaState {
     /// Generations completed (0 = the initial population).
     pub generation: usize,
     pub population: Vec<Vec<f64>>,
     /// Costs; a diverged candidate's infinite cost is stored as `null` in JSON.
+    #[cfg_attr(feature = "openapi", schema(value_type = Vec<Option<f64>>))]
     #[serde(with = "costs_json")]
     pub cost: Vec<f64>,
     pub rng: RngState,
     pub best_genes: Vec<f64>,
+    #[cfg_attr(feature = "openapi", schema(value_type = Option<f64>))]
     #[serde(with = "cost_json")]
     pub best_cost: f64,
     pub evaluations: usize,
@@ -141,6 +148,7 @@ pub struct GaState {
 
 /// The finished run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GaOutcome {
     pub state: GaState,
     pub stop: StopReason,

@@ -27,6 +27,7 @@ use crate::filters::{ComplementarySegment, FilterKind, FilterParams, GatedSegmen
 
 /// How a gene maps onto a parameter between its bounds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Scale {
     /// value = lo · (hi/lo)^gene
@@ -37,6 +38,7 @@ pub enum Scale {
 
 /// One tunable parameter.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParameterDef {
     /// e.g. `trunk.sigma2_g`, `knee.sigma2_e`, `zeta`.
     pub name: String,
@@ -65,6 +67,7 @@ impl ParameterDef {
 
 /// An ordered list of parameters: the coordinates of a gene vector.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParameterSpace {
     pub parameters: Vec<ParameterDef>,
 }
@@ -110,6 +113,7 @@ impl ParameterSpace {
 
 /// Bounds of the parameter kinds (see the module documentation for the reasons).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct Bounds {
     /// σ²g of the Local and Matricial filters.
@@ -173,6 +177,7 @@ impl Bounds {
 
 /// The search space of one filter on a trial with given segments and joints.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FilterSpace {
     pub kind: FilterKind,
     pub segments: Vec<String>,

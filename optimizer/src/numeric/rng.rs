@@ -19,6 +19,7 @@ pub struct SeededRng {
 
 /// The whole state of a [`SeededRng`]: enough to continue its stream exactly.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RngState {
     /// The 32-byte ChaCha key, hex encoded.
     pub key: String,

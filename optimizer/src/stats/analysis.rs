@@ -43,6 +43,7 @@ impl Default for RmAnovaOptions {
 
 /// The result of [`rm_anova`]; `--json` prints it as is.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RmAnova {
     pub factors: Vec<Factor>,
     pub subjects: Vec<String>,

@@ -16,6 +16,7 @@ use super::error::{InvalidTable, QUOTED_ROWS, StatsError, TableProblem};
 
 /// A within-subjects factor and its level labels, in the order used for cells and output.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Factor {
     pub name: String,
     pub levels: Vec<String>,
@@ -35,6 +36,7 @@ impl Factor {
 /// One observation of a long-format table: which subject, the level of every factor (in the
 /// order of the factor names given alongside), and the measured value.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct LongRow {
     pub subject: String,
     pub levels: Vec<String>,

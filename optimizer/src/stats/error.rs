@@ -42,6 +42,7 @@ pub enum StatsError {
 /// (what a spreadsheet shows); for in-memory rows ([`crate::stats::LongRow`]) it is the
 /// position in the slice, starting at 1.
 #[derive(Clone, Debug, PartialEq, Serialize, thiserror::Error)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum TableProblem {
     #[error("the table cannot be read: {message}")]
@@ -92,6 +93,7 @@ fn describe_bad_values(column: &str, rows: &[(usize, String)], more_rows: &usize
 
 /// A long-format table that cannot be turned into a design, with every problem found.
 #[derive(Clone, Debug, PartialEq, Serialize, thiserror::Error)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[error("{}", .problems.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("\n"))]
 pub struct InvalidTable {
     pub problems: Vec<TableProblem>,

@@ -17,6 +17,7 @@ use super::rm_anova::effect_name;
 
 /// The estimated marginal mean of one cell of an effect.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct CellMean {
     /// The level of each of the effect's factors, in the effect's factor order.
     pub levels: Vec<String>,
@@ -28,6 +29,7 @@ pub struct CellMean {
 
 /// Estimated marginal means of every cell of one effect (C order over its factors).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EffectMeans {
     pub effect: String,
     pub factors: Vec<String>,
@@ -39,6 +41,7 @@ pub struct EffectMeans {
 
 /// A paired comparison of two levels of a factor.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PairwiseComparison {
     pub level_i: String,
     pub level_j: String,
@@ -58,6 +61,7 @@ pub struct PairwiseComparison {
 
 /// The level of another factor a family of simple comparisons is restricted to.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct WithinLevel {
     pub factor: String,
     pub level: String,
@@ -65,6 +69,7 @@ pub struct WithinLevel {
 
 /// One family of pairwise comparisons, the unit of the Bonferroni correction.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PairwiseFamily {
     /// The factor whose levels are compared.
     pub factor: String,

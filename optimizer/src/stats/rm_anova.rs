@@ -17,6 +17,7 @@ use super::distributions::{chi_square_upper_tail, f_upper_tail};
 
 /// Which approximation gives Mauchly's p.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "kebab-case")]
 pub enum MauchlyApproximation {
     /// The plain χ² approximation of −(n − 1 − (2p² + p + 2)/(6p))·ln W.
@@ -42,6 +43,7 @@ impl MauchlyApproximation {
 /// For an effect with df₁ = 1 there is one contrast, sphericity holds trivially: W = 1 and
 /// `applicable` is false, with no χ² and no p (SPSS prints W = 1, df 0 and leaves Sig. blank).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct MauchlyTest {
     pub applicable: bool,
     /// `None` only when the contrast scores have no variance at all (tr S = 0). Zero when S
@@ -67,6 +69,7 @@ pub struct MauchlyTest {
 
 /// An F test with degrees of freedom multiplied by a sphericity ε.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct CorrectedTest {
     pub epsilon: f64,
     pub df1: f64,
@@ -79,6 +82,7 @@ pub struct CorrectedTest {
 
 /// The test of one main effect or interaction.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EffectTest {
     /// `A`, `A:B`, … (factor names joined by `:` in design order).
     pub effect: String,

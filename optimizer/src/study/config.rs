@@ -9,6 +9,7 @@ use crate::protocol::Protocol;
 
 /// How each window's filter is started (SPEC §7).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Initialisation {
     /// The paper's: each window starts a fresh filter, gyro angle from the accelerometer.
@@ -21,6 +22,7 @@ pub enum Initialisation {
 
 /// How calibrations enter the repeated-measures ANOVA.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum CalibrationFactor {
     /// One level per protocol group (`simplified`, `complex`, …), averaging the calibrations
@@ -33,6 +35,7 @@ pub enum CalibrationFactor {
 
 /// Statistics settings.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct StatisticsConfig {
     pub calibration_factor: CalibrationFactor,
@@ -42,6 +45,7 @@ pub struct StatisticsConfig {
 
 /// Everything that defines a study besides its trials.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct StudyConfig {
     /// Filters to tune (default: local, matricial, markovian and the complementary peer).
@@ -79,6 +83,7 @@ impl Default for StudyConfig {
 
 /// A problem with a study configuration, naming the field.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ConfigProblem {
     pub field: String,
     pub message: String,

@@ -37,6 +37,7 @@ use crate::trial::{ImuFormat, Trial};
 
 /// Why a study cannot be set up.
 #[derive(Clone, Debug, PartialEq, thiserror::Error, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum StudyError {
     #[error("invalid study configuration: {}", .0.iter().map(|p| p.to_string()).collect::<Vec<_>>().join("; "))]
     Config(Vec<ConfigProblem>),
@@ -44,6 +45,7 @@ pub enum StudyError {
 
 /// One unit of work: a GA run for one filter, calibration and optimisation start of a trial.
 #[derive(Clone, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GaRunSpec {
     /// Position in [`Study::ga_runs`].
     pub index: usize,
@@ -57,6 +59,7 @@ pub struct GaRunSpec {
 
 /// A finished GA run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct GaRunResult {
     pub spec: GaRunSpec,
     pub outcome_state: GaState,
@@ -65,6 +68,7 @@ pub struct GaRunResult {
 
 /// Progress of a study, for bars and events.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StudyProgress {
     pub ga_runs_done: usize,
     pub ga_runs_total: usize,

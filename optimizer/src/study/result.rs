@@ -19,6 +19,7 @@ pub const BOUND_MARGIN: f64 = 0.01;
 
 /// One trial of the study.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrialSummary {
     pub name: String,
     pub samples: usize,
@@ -33,6 +34,7 @@ pub struct TrialSummary {
 
 /// One tuned parameter set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParameterSet {
     pub trial: String,
     pub filter: FilterKind,
@@ -55,6 +57,7 @@ pub struct ParameterSet {
 
 /// One validation of one parameter set on one segment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct EvaluationRecord {
     pub trial: String,
     pub filter: FilterKind,
@@ -69,6 +72,7 @@ pub struct EvaluationRecord {
 
 /// One baseline on one validation window and segment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct BaselineRecord {
     pub trial: String,
     pub baseline: crate::filters::Baseline,
@@ -82,6 +86,7 @@ pub struct BaselineRecord {
 /// Aggregate over the evaluations of one method × calibration × segment (`segment` is
 /// `"mean"` for the mean over segments, whose `accel_fraction_mean` is the filter-level use).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ResultRow {
     /// A filter name or a baseline name (`gyro-only`, `accel-only`).
     pub filter: String,
@@ -97,6 +102,7 @@ pub struct ResultRow {
 
 /// Best cost per generation of one GA run.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ConvergenceRecord {
     pub trial: String,
     pub filter: FilterKind,
@@ -107,6 +113,7 @@ pub struct ConvergenceRecord {
 
 /// The whole result.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StudyResult {
     pub format_version: u32,
     pub config: StudyConfig,

@@ -19,6 +19,7 @@ use crate::stats::{LongRow, RmAnova, RmAnovaOptions, RmDesign, SINGLE_TRIAL_SUBJ
 
 /// What the statistics were computed on, and the analysis (or why there is none).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct StudyStatistics {
     /// `"combinations"` (single trial) or `"trials"`.
     pub subjects: String,

@@ -8,6 +8,7 @@ use crate::filters::FilterKind;
 
 /// One column: a filter or baseline under one calibration.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Column {
     pub method: String,
     pub calibration: String,
@@ -17,6 +18,7 @@ pub struct Column {
 
 /// One cell: mean and SD over the evaluations.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Cell {
     pub mean: f64,
     pub sd: f64,
@@ -24,12 +26,14 @@ pub struct Cell {
 
 /// One row: a segment, `mean`, or `accel use`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Row {
     pub label: String,
     pub cells: Vec<Cell>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Table1 {
     pub columns: Vec<Column>,
     /// RMSE rows (degrees): segments then `mean`; the last row is `accel use` (fraction).

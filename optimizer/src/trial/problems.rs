@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 /// Where a problem is: a file, and optionally a row (1-based, counting the header as row 1
 /// as a spreadsheet does), a column, or a manifest/calibration field path.
 #[derive(Clone, Debug, Default, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Location {
     pub file: String,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -33,6 +34,7 @@ fn is_zero(n: &usize) -> bool {
 
 /// One problem: where, and what was found versus expected.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Problem {
     #[serde(flatten)]
     pub location: Location,
@@ -164,6 +166,7 @@ impl Problems {
 
 /// The error import returns: every problem found.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, thiserror::Error)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[error("the trial has {} problem(s); first: {}", problems.len(), problems.first().map(|p| p.to_string()).unwrap_or_default())]
 pub struct InvalidTrial {
     pub problems: Vec<Problem>,
