@@ -81,6 +81,89 @@ async fn a_study_by_api_gives_the_cli_numbers() {
         .unwrap();
     assert_eq!(evals.lines().count(), 1 + 2 * 2 * 36 * 4);
 
+    // Every part downloads as CSV, tidy, and `kftune anova`'s reader takes it as it is.
+    let csv_of = |part: &'static str| {
+        let url = app.url(&format!("/api/studies/{id}/{part}?format=csv"));
+        let client = app.client.clone();
+        async move {
+            let response = client.get(url).send().await.unwrap();
+            assert_eq!(response.status().as_u16(), 200, "{part}");
+            assert!(response.headers()["content-type"].to_str().unwrap().starts_with("text/csv"), "{part}");
+            response.text().await.unwrap()
+        }
+    };
+    let anova_of = |text: &str, subject: &str, factors: &[&str]| {
+        let columns = optimizer::stats::LongColumns {
+            subject: subject.into(),
+            factors: factors.iter().map(|f| f.to_string()).collect(),
+            value: "rmse_deg".into(),
+        };
+        let design = optimizer::stats::read_long_csv(text.as_bytes(), &columns).unwrap();
+        optimizer::stats::rm_anova(&design, &optimizer::stats::RmAnovaOptions::default()).unwrap()
+    };
+    // The statistics CSV is the ANOVA's own table: the same F and p come back from it.
+    let statistics_csv = csv_of("statistics").await;
+    let factors: Vec<&str> =
+        expected["statistics"]["factors"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
+    assert_eq!(factors, ["calibration", "filter", "segment"]);
+    let again = anova_of(&statistics_csv, "subject", &factors);
+    let stored = &expected["statistics"]["anova"]["effects"];
+    assert_eq!(again.effects.len(), stored.as_array().unwrap().len());
+    for (effect, want) in again.effects.iter().zip(stored.as_array().unwrap()) {
+        assert_eq!(effect.effect, want["effect"].as_str().unwrap());
+        let (f, want_f) = (effect.f, want["f"].as_f64().unwrap());
+        assert!((f - want_f).abs() <= 1e-9 * want_f.abs().max(1.0), "{}: F {f} vs {want_f}", effect.effect);
+    }
+    // The evaluations CSV names each row's subject and calibration group: one row per
+    // subject × filter × calibration × segment, so it is a valid long table as it is.
+    let evaluations_csv = csv_of("evaluations").await;
+    assert!(evaluations_csv.starts_with("trial,subject,filter,calibration,group,"), "{evaluations_csv:.200}");
+    let by_calibration = anova_of(&evaluations_csv, "subject", &["filter", "calibration", "segment"]);
+    assert_eq!(by_calibration.n_subjects, 36);
+    // Parameters: one row per tuned value, as many as the JSON has numbers.
+    let parameters_csv = csv_of("parameters").await;
+    let numbers = |v: &Value| -> usize {
+        fn count(v: &Value) -> usize {
+            match v {
+                Value::Number(_) => 1,
+                Value::Array(a) => a.iter().map(count).sum(),
+                Value::Object(o) => o.values().map(count).sum(),
+                _ => 0,
+            }
+        }
+        count(v)
+    };
+    let want_values: usize = expected["parameters"].as_array().unwrap().iter().map(|p| numbers(&p["values"])).sum();
+    let mut reader = csv::Reader::from_reader(parameters_csv.as_bytes());
+    let headers = reader.headers().unwrap().clone();
+    let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
+    assert_eq!(rows.len(), want_values);
+    let col = |name: &str| headers.iter().position(|h| h == name).unwrap();
+    let first = &expected["parameters"][0];
+    let shank = rows
+        .iter()
+        .find(|r| {
+            &r[col("element")] == "shank"
+                && &r[col("parameter")] == "sigma2_g"
+                && r[col("start")] == first["start"].to_string()
+                && &r[col("filter")] == first["filter"].as_str().unwrap()
+                && &r[col("calibration")] == first["calibration"].as_str().unwrap()
+        })
+        .expect("a shank sigma2_g row");
+    let segments = expected["trials"][0]["segments"].as_array().unwrap();
+    let shank_index = segments.iter().position(|s| s == "shank").unwrap();
+    assert_eq!(
+        shank[col("value")].parse::<f64>().unwrap(),
+        first["values"]["segments"][shank_index]["sigma2_g"].as_f64().unwrap()
+    );
+    // Convergence: one row per run and generation (the initial population counts as one).
+    let convergence_csv = csv_of("convergence").await;
+    let generations: usize =
+        expected["convergence"].as_array().unwrap().iter().map(|c| c["history"].as_array().unwrap().len()).sum();
+    assert_eq!(convergence_csv.lines().count(), 1 + generations);
+    let (status, _) = app.get_json(&format!("/api/studies/{id}/evaluations?format=xml")).await;
+    assert_eq!(status, 400);
+
     // GA runs: all done, each computed once.
     let (_, runs) = app.get_json(&format!("/api/studies/{id}/runs")).await;
     let runs = runs.as_array().unwrap();

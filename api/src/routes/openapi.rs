@@ -52,7 +52,8 @@ use optimizer::trial::problems::Problem;
         parameters::TunedParameters, health::Health,
         StudyResult, StudyConfig, ParameterSet, ResultRow, EvaluationRecord, BaselineRecord, Table1, ConvergenceRecord,
         StudyStatistics, RmAnova, Problem, ConfigProblem,
-        ParametersPart, ResultsPart, EvaluationsPart, StatisticsPart, ConvergencePart,
+        studies::Format, studies::ResultsTable, studies::TraceWindow, optimizer::filters::FilterKind,
+        StudyEventMessage, ParametersPart, ResultsPart, EvaluationsPart, StatisticsPart, ConvergencePart,
     )),
     modifiers(&BearerToken),
     tags(
@@ -75,6 +76,48 @@ impl utoipa::Modify for BearerToken {
                 "bearer",
                 SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
             );
+        }
+    }
+}
+
+/// One server-sent event of `GET /api/studies/{id}/events`.
+#[allow(dead_code)]
+#[derive(utoipa::ToSchema)]
+pub(crate) struct StudyEventMessage {
+    /// `progress`, then one of `completed`, `failed`, `cancelled`.
+    pub event: String,
+    /// A `StudyEvent` (study_id, state, progress, error) as JSON.
+    #[schema(content_media_type = "application/json")]
+    pub data: String,
+    /// The event's id (`Last-Event-ID` on reconnection).
+    pub id: Option<String>,
+}
+
+/// serde's `deny_unknown_fields` gives a schema `additionalProperties: false`; flattened into
+/// another (`allOf`), it would forbid the outer struct's own fields. Lift it from every
+/// schema an `allOf` refers to.
+fn allow_flattened_fields(doc: &mut Value) {
+    fn referenced_in_all_of(v: &Value, out: &mut Vec<String>) {
+        match v {
+            Value::Object(map) => {
+                if let Some(Value::Array(parts)) = map.get("allOf") {
+                    for part in parts {
+                        if let Some(r) = part.get("$ref").and_then(Value::as_str) {
+                            out.push(r.trim_start_matches("#/components/schemas/").to_string());
+                        }
+                    }
+                }
+                map.values().for_each(|v| referenced_in_all_of(v, out));
+            }
+            Value::Array(items) => items.iter().for_each(|v| referenced_in_all_of(v, out)),
+            _ => {}
+        }
+    }
+    let mut names = Vec::new();
+    referenced_in_all_of(doc, &mut names);
+    for name in names {
+        if let Some(schema) = doc["components"]["schemas"].get_mut(&name).and_then(Value::as_object_mut) {
+            schema.remove("additionalProperties");
         }
     }
 }
@@ -126,6 +169,7 @@ pub fn openapi_json() -> &'static Value {
     static DOC: OnceLock<Value> = OnceLock::new();
     DOC.get_or_init(|| {
         let mut doc = serde_json::to_value(ApiDoc::openapi()).expect("the OpenAPI document serialises");
+        allow_flattened_fields(&mut doc);
         doc["paths"]["/api/studies"]["post"]["requestBody"]["content"]["application/json"]["example"] =
             studies::example_request();
         doc["security"] = json!([{}, {"bearer": []}]);

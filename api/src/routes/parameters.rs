@@ -16,7 +16,7 @@ use crate::store::ParameterQuery;
 #[into_params(parameter_in = Query)]
 pub struct ParametersQuery {
     /// `local`, `matricial`, `markovian`, `complementary`.
-    pub filter: Option<String>,
+    pub filter: Option<optimizer::filters::FilterKind>,
     /// Calibration name.
     pub calibration: Option<String>,
     /// Trial id.
@@ -75,13 +75,10 @@ pub async fn list(
     query: Result<Query<ParametersQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Json<Vec<TunedParameters>>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    if let Some(f) = &q.filter {
-        f.parse::<optimizer::filters::FilterKind>().map_err(ApiError::BadRequest)?;
-    }
     let rows = state
         .store
         .parameters(&ParameterQuery {
-            filter: q.filter.clone(),
+            filter: q.filter.map(|f| f.name().to_string()),
             calibration: q.calibration.clone(),
             trial_id: q.trial,
             study_id: q.study,

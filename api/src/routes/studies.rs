@@ -215,7 +215,8 @@ fn sse_event(event: &StudyEvent) -> Event {
 /// the stream ends. The first event is the current status.
 #[utoipa::path(get, path = "/api/studies/{id}/events", tag = "studies",
     params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, description = "text/event-stream of StudyEvent", content_type = "text/event-stream", body = StudyEvent),
+    responses((status = 200, description = "text/event-stream: each event's `data` is a StudyEvent as JSON",
+            content_type = "text/event-stream", body = super::openapi::StudyEventMessage),
         (status = 404, body = ErrorBody)))]
 pub async fn events(
     State(state): State<AppState>,
@@ -236,13 +237,68 @@ pub async fn result(State(state): State<AppState>, Path(id): Path<String>) -> Re
     Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response())
 }
 
+/// The form of a result part: JSON (default) or CSV.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Format {
+    #[default]
+    Json,
+    Csv,
+}
+
+/// Query of the result parts that also come as CSV.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct FormatQuery {
+    /// `json` (default) or `csv` (tidy: one row per value, with trial, calibration and group columns).
+    pub format: Option<Format>,
+}
+
+type QueryResult<T> = Result<Query<T>, axum::extract::rejection::QueryRejection>;
+
+/// `fields` of the stored result as JSON, or `table` as CSV.
+async fn part(
+    state: &AppState,
+    id: &str,
+    format: Option<Format>,
+    fields: &[&str],
+    table: CsvTable,
+) -> Result<Response, ApiError> {
+    let id = parse_id(id, "study")?;
+    match format.unwrap_or_default() {
+        Format::Json => Ok(Json(results::fields(state, id, fields).await?).into_response()),
+        Format::Csv => {
+            let bytes = results::csv_table(state, id, table).await?;
+            Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], bytes).into_response())
+        }
+    }
+}
+
 /// Tuned parameters: `{parameters: [ParameterSet]}` (filter, calibration, start,
-/// training_rmse_deg, values, …).
+/// training_rmse_deg, values, …) — or, with `?format=csv`, one row per tuned value (trial,
+/// filter, calibration, group, start, training_rmse_deg, element, parameter, value, at_bound).
 #[utoipa::path(get, path = "/api/studies/{id}/parameters", tag = "results",
-    params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = super::openapi::ParametersPart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
-pub async fn parameters(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
-    Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["parameters"]).await?))
+    params(("id" = i64, Path, description = "Study id"), FormatQuery),
+    responses((status = 200, description = "JSON, or CSV with `?format=csv`",
+            content((super::openapi::ParametersPart = "application/json"), (String = "text/csv"))),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn parameters(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    query: QueryResult<FormatQuery>,
+) -> Result<Response, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    part(&state, &id, q.format, &["parameters"], CsvTable::Parameters).await
+}
+
+/// Which table `GET /api/studies/{id}/results?format=csv` returns.
+#[derive(Clone, Copy, Debug, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum ResultsTable {
+    Results,
+    Evaluations,
+    Baselines,
 }
 
 /// Query of the results endpoint.
@@ -251,71 +307,91 @@ pub async fn parameters(State(state): State<AppState>, Path(id): Path<String>) -
 #[into_params(parameter_in = Query)]
 pub struct ResultsQuery {
     /// `json` (default) or `csv`.
-    pub format: Option<String>,
-    /// For CSV: `results` (default), `evaluations` or `baselines`.
-    pub table: Option<String>,
+    pub format: Option<Format>,
+    /// For CSV: `results` (default), `evaluations` or `baselines`; JSON ignores it.
+    pub table: Option<ResultsTable>,
 }
 
 /// Validation results: `{results: [ResultRow], table1}` — or CSV rows with `?format=csv`
 /// (`&table=evaluations` or `&table=baselines` for those rows instead).
 #[utoipa::path(get, path = "/api/studies/{id}/results", tag = "results",
     params(("id" = i64, Path, description = "Study id"), ResultsQuery),
-    responses((status = 200, body = super::openapi::ResultsPart, content_type = "application/json"),
-        (status = 200, description = "CSV", body = String, content_type = "text/csv"),
+    responses((status = 200, description = "JSON, or CSV with `?format=csv`",
+            content((super::openapi::ResultsPart = "application/json"), (String = "text/csv"))),
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn results(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    query: Result<Query<ResultsQuery>, axum::extract::rejection::QueryRejection>,
+    query: QueryResult<ResultsQuery>,
 ) -> Result<Response, ApiError> {
     let Query(query) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    match query.format.as_deref().unwrap_or("json") {
-        "json" => {
-            if query.table.is_some() {
-                return Err(ApiError::BadRequest("table= applies to format=csv".into()));
-            }
-            Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["results", "table1"]).await?).into_response())
-        }
-        "csv" => {
-            let table = match query.table.as_deref().unwrap_or("results") {
-                "results" => CsvTable::Results,
-                "evaluations" => CsvTable::Evaluations,
-                "baselines" => CsvTable::Baselines,
-                other => {
-                    return Err(ApiError::BadRequest(format!(
-                        "table must be results, evaluations or baselines, found {other:?}"
-                    )));
-                }
-            };
-            let bytes = results::csv_table(&state, parse_id(&id, "study")?, table).await?;
-            Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], bytes).into_response())
-        }
-        other => Err(ApiError::BadRequest(format!("format must be json or csv, found {other:?}"))),
-    }
+    // `table` picks the CSV table; the JSON answer has them all.
+    let format = query.format.unwrap_or_default();
+    let table = match query.table.unwrap_or(ResultsTable::Results) {
+        ResultsTable::Results => CsvTable::Results,
+        ResultsTable::Evaluations => CsvTable::Evaluations,
+        ResultsTable::Baselines => CsvTable::Baselines,
+    };
+    part(&state, &id, Some(format), &["results", "table1"], table).await
 }
 
-/// Every validation evaluation: `{evaluations: [EvaluationRecord], baselines: [BaselineRecord]}`.
+/// Every validation evaluation: `{evaluations: [EvaluationRecord], baselines: [BaselineRecord]}`
+/// — or, with `?format=csv`, one row per evaluation with its `subject` (`o{opt}-v{val}`) and
+/// calibration `group`, ready for `kftune anova`.
 #[utoipa::path(get, path = "/api/studies/{id}/evaluations", tag = "results",
-    params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = super::openapi::EvaluationsPart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
-pub async fn evaluations(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
-    Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["evaluations", "baselines"]).await?))
+    params(("id" = i64, Path, description = "Study id"), FormatQuery),
+    responses((status = 200, description = "JSON, or CSV with `?format=csv`",
+            content((super::openapi::EvaluationsPart = "application/json"), (String = "text/csv"))),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn evaluations(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    query: QueryResult<FormatQuery>,
+) -> Result<Response, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    part(&state, &id, q.format, &["evaluations", "baselines"], CsvTable::Evaluations).await
 }
 
-/// The repeated-measures ANOVA: `{statistics: StudyStatistics}`.
+/// The repeated-measures ANOVA: `{statistics: StudyStatistics}` — or, with `?format=csv`, the
+/// long table it was computed from (subject, calibration level, filter, segment, rmse_deg),
+/// on which `kftune anova` reproduces it.
 #[utoipa::path(get, path = "/api/studies/{id}/statistics", tag = "results",
-    params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = super::openapi::StatisticsPart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
-pub async fn statistics(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
-    Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["statistics"]).await?))
+    params(("id" = i64, Path, description = "Study id"), FormatQuery),
+    responses((status = 200, description = "JSON, or CSV with `?format=csv`",
+            content((super::openapi::StatisticsPart = "application/json"), (String = "text/csv"))),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn statistics(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    query: QueryResult<FormatQuery>,
+) -> Result<Response, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    part(&state, &id, q.format, &["statistics"], CsvTable::Statistics).await
 }
 
-/// GA convergence (best and mean cost per generation of every run): `{convergence: [...]}`.
+/// GA convergence (best and mean cost per generation of every run): `{convergence: [...]}` —
+/// or, with `?format=csv`, one row per run and generation.
 #[utoipa::path(get, path = "/api/studies/{id}/convergence", tag = "results",
-    params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = super::openapi::ConvergencePart), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
-pub async fn convergence(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Value>, ApiError> {
-    Ok(Json(results::fields(&state, parse_id(&id, "study")?, &["convergence"]).await?))
+    params(("id" = i64, Path, description = "Study id"), FormatQuery),
+    responses((status = 200, description = "JSON, or CSV with `?format=csv`",
+            content((super::openapi::ConvergencePart = "application/json"), (String = "text/csv"))),
+        (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn convergence(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    query: QueryResult<FormatQuery>,
+) -> Result<Response, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    part(&state, &id, q.format, &["convergence"], CsvTable::Convergence).await
+}
+
+/// Which window a trace covers.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum TraceWindow {
+    #[default]
+    Validation,
+    Optimisation,
 }
 
 /// Query of the traces endpoint.
@@ -324,7 +400,7 @@ pub async fn convergence(State(state): State<AppState>, Path(id): Path<String>) 
 #[into_params(parameter_in = Query)]
 pub struct TraceQuery {
     /// The filter whose tuned parameters are traced.
-    pub filter: String,
+    pub filter: FilterKind,
     /// The calibration.
     pub calibration: String,
     /// One segment (default: all).
@@ -334,7 +410,7 @@ pub struct TraceQuery {
     /// The validation window (default 0).
     pub val_start: Option<usize>,
     /// `validation` (default) or `optimisation` (the window the parameters were tuned on).
-    pub window: Option<String>,
+    pub window: Option<TraceWindow>,
     /// Trial id, for a multi-trial study (default: its first trial).
     pub trial: Option<i64>,
 }
@@ -351,14 +427,8 @@ pub async fn traces(
     query: Result<Query<TraceQuery>, axum::extract::rejection::QueryRejection>,
 ) -> Result<Json<TraceResponse>, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    let filter: FilterKind = q.filter.parse().map_err(ApiError::BadRequest)?;
-    let optimisation = match q.window.as_deref().unwrap_or("validation") {
-        "validation" => false,
-        "optimisation" => true,
-        other => {
-            return Err(ApiError::BadRequest(format!("window must be validation or optimisation, found {other:?}")));
-        }
-    };
+    let filter = q.filter;
+    let optimisation = q.window.unwrap_or_default() == TraceWindow::Optimisation;
     let spec = TraceSpec {
         filter,
         calibration: q.calibration,

@@ -2,7 +2,12 @@
 //! fields, and the CSV tables. The result is the CLI's `StudyResult`, stored once when the
 //! study completes; nothing here recomputes it.
 
-use optimizer::study::{BaselineRecord, EvaluationRecord, ParameterSet, ResultRow, StudyConfig};
+use optimizer::filters::FilterKind;
+use optimizer::study::result::ConvergenceRecord;
+use optimizer::study::statistics::anova_cells;
+use optimizer::study::{
+    BaselineRecord, CalibrationFactor, EvaluationRecord, ParameterSet, ResultRow, StudyConfig, TrialSummary,
+};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -37,16 +42,20 @@ pub(crate) async fn fields(state: &AppState, id: i64, fields: &[&str]) -> Result
 #[derive(Deserialize)]
 pub(crate) struct ResultParts {
     pub config: StudyConfig,
-    pub trials: Vec<NamedTrial>,
+    pub trials: Vec<TrialSummary>,
     pub parameters: Vec<ParameterSet>,
     pub results: Vec<ResultRow>,
     pub evaluations: Vec<EvaluationRecord>,
     pub baselines: Vec<BaselineRecord>,
+    pub convergence: Vec<ConvergenceRecord>,
+    pub statistics: StatisticsSettings,
 }
 
+/// What the stored statistics say of how the ANOVA was set up.
 #[derive(Deserialize)]
-pub(crate) struct NamedTrial {
-    pub name: String,
+pub(crate) struct StatisticsSettings {
+    pub calibration_factor: CalibrationFactor,
+    pub filters: Vec<FilterKind>,
 }
 
 pub(crate) async fn parts(state: &AppState, id: i64) -> Result<(StudyRecord, ResultParts), ApiError> {
@@ -64,16 +73,172 @@ pub(crate) enum CsvTable {
     Results,
     Evaluations,
     Baselines,
+    Parameters,
+    Convergence,
+    Statistics,
 }
 
-/// One table of the result of study `id` as CSV.
+/// One table of the result of study `id` as CSV: tidy, one row per value, every row naming
+/// its trial, filter, calibration and the calibration's protocol `group`.
 pub(crate) async fn csv_table(state: &AppState, id: i64, table: CsvTable) -> Result<Vec<u8>, ApiError> {
     let (_, result) = parts(state, id).await?;
     match table {
         CsvTable::Results => to_csv(&result.results),
-        CsvTable::Evaluations => to_csv(&result.evaluations),
+        CsvTable::Evaluations => to_csv(&evaluation_rows(&result)),
         CsvTable::Baselines => to_csv(&result.baselines),
+        CsvTable::Parameters => to_csv(&parameter_rows(&result)),
+        CsvTable::Convergence => to_csv(&convergence_rows(&result)),
+        CsvTable::Statistics => {
+            let filters = &result.statistics.filters;
+            to_csv(&anova_cells(&result.evaluations, &result.trials, filters, result.statistics.calibration_factor))
+        }
     }
+}
+
+/// The protocol group of `calibration` in `trial` (empty when the trial does not list it).
+fn group_of(result: &ResultParts, trial: &str, calibration: &str) -> String {
+    let summary = result.trials.iter().find(|t| t.name == trial).or(result.trials.first());
+    summary
+        .and_then(|t| t.calibrations.iter().find(|(c, _)| c == calibration))
+        .map(|(_, g)| g.clone())
+        .unwrap_or_default()
+}
+
+/// One validation, with the subject it is in the study's design.
+#[derive(Serialize)]
+struct EvaluationRow<'a> {
+    trial: &'a str,
+    /// `o{opt}-v{val}` (1-based); with several trials prefixed by the trial's name.
+    subject: String,
+    filter: &'static str,
+    calibration: &'a str,
+    group: String,
+    opt_start: usize,
+    val_start: usize,
+    segment: &'a str,
+    rmse_deg: f64,
+    me_deg: f64,
+    accel_fraction: f64,
+}
+
+fn evaluation_rows(result: &ResultParts) -> Vec<EvaluationRow<'_>> {
+    let several = result.trials.len() > 1;
+    result
+        .evaluations
+        .iter()
+        .map(|e| {
+            let combination = format!("o{}-v{}", e.opt_start + 1, e.val_start + 1);
+            EvaluationRow {
+                trial: &e.trial,
+                subject: if several { format!("{} {combination}", e.trial) } else { combination },
+                filter: e.filter.name(),
+                calibration: &e.calibration,
+                group: group_of(result, &e.trial, &e.calibration),
+                opt_start: e.opt_start,
+                val_start: e.val_start,
+                segment: &e.segment,
+                rmse_deg: e.rmse_deg,
+                me_deg: e.me_deg,
+                accel_fraction: e.accel_fraction,
+            }
+        })
+        .collect()
+}
+
+/// One tuned value: `element` is the segment or joint it belongs to (empty for a
+/// filter-wide value such as the Markovian ζ).
+#[derive(Serialize)]
+struct ParameterRow<'a> {
+    trial: &'a str,
+    filter: &'static str,
+    calibration: &'a str,
+    group: String,
+    start: usize,
+    training_rmse_deg: f64,
+    element: String,
+    parameter: String,
+    value: f64,
+    at_bound: bool,
+}
+
+fn parameter_rows(result: &ResultParts) -> Vec<ParameterRow<'_>> {
+    let mut out = Vec::new();
+    for p in &result.parameters {
+        let trial = result.trials.iter().find(|t| t.name == p.trial).or(result.trials.first());
+        let values = serde_json::to_value(&p.values).unwrap_or(Value::Null);
+        let Value::Object(map) = values else { continue };
+        let mut push = |element: String, parameter: &str, value: &Value| {
+            if let Some(value) = value.as_f64() {
+                let name = if element.is_empty() { parameter.to_string() } else { format!("{element}.{parameter}") };
+                out.push(ParameterRow {
+                    trial: &p.trial,
+                    filter: p.filter.name(),
+                    calibration: &p.calibration,
+                    group: group_of(result, &p.trial, &p.calibration),
+                    start: p.start,
+                    training_rmse_deg: p.training_rmse_deg,
+                    at_bound: p.at_bounds.contains(&name),
+                    element,
+                    parameter: parameter.to_string(),
+                    value,
+                });
+            }
+        };
+        for (key, value) in &map {
+            match value {
+                // Per segment (objects) or per joint (numbers), in the trial's order.
+                Value::Array(items) => {
+                    for (i, item) in items.iter().enumerate() {
+                        let names = trial.map(|t| if item.is_object() { &t.segments } else { &t.joints });
+                        let element = names.and_then(|n| n.get(i)).cloned().unwrap_or_else(|| i.to_string());
+                        match item {
+                            Value::Object(fields) => fields.iter().for_each(|(k, v)| push(element.clone(), k, v)),
+                            v => push(element, key, v),
+                        }
+                    }
+                }
+                v => push(String::new(), key, v),
+            }
+        }
+    }
+    out
+}
+
+/// One generation of one GA run.
+#[derive(Serialize)]
+struct ConvergenceRow<'a> {
+    trial: &'a str,
+    filter: &'static str,
+    calibration: &'a str,
+    group: String,
+    start: usize,
+    generation: usize,
+    /// Empty when no candidate had a finite cost.
+    best_cost: Option<f64>,
+    mean_cost: Option<f64>,
+    evaluations: usize,
+}
+
+fn convergence_rows(result: &ResultParts) -> Vec<ConvergenceRow<'_>> {
+    let finite = |x: f64| x.is_finite().then_some(x);
+    result
+        .convergence
+        .iter()
+        .flat_map(|c| {
+            let group = group_of(result, &c.trial, &c.calibration);
+            c.history.iter().map(move |g| ConvergenceRow {
+                trial: &c.trial,
+                filter: c.filter.name(),
+                calibration: &c.calibration,
+                group: group.clone(),
+                start: c.start,
+                generation: g.generation,
+                best_cost: finite(g.best_cost),
+                mean_cost: finite(g.mean_cost),
+                evaluations: g.evaluations,
+            })
+        })
+        .collect()
 }
 
 fn to_csv<T: Serialize>(rows: &[T]) -> Result<Vec<u8>, ApiError> {

@@ -44,15 +44,30 @@ impl StudyStatistics {
     }
 }
 
-/// Compute the statistics of a study's validation evaluations.
-pub fn study_statistics(
+/// One cell of a study's ANOVA: a subject's mean validation RMSE under one calibration
+/// level, filter and segment. The cells are the long table the ANOVA is computed from, so
+/// `kftune anova` run on them (as CSV) reproduces the study's statistics.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AnovaCell {
+    /// A combination `o{opt}-v{val}` (1-based) for one trial, the trial's name for several.
+    pub subject: String,
+    /// The calibration level: its protocol group (`by_group`) or the calibration itself.
+    pub calibration: String,
+    pub filter: String,
+    pub segment: String,
+    /// Mean over the evaluations in the cell (the calibrations of a group, a trial's
+    /// combinations).
+    pub rmse_deg: f64,
+}
+
+/// The ANOVA cells of a study's validation evaluations, in order of first appearance.
+pub fn anova_cells(
     evaluations: &[EvaluationRecord],
     trials: &[TrialSummary],
     filters: &[FilterKind],
     calibration_factor: CalibrationFactor,
-) -> StudyStatistics {
+) -> Vec<AnovaCell> {
     let by_trials = trials.len() > 1;
-    let mut notes = Vec::new();
     let group_of: BTreeMap<&str, &str> = trials[0].calibrations.iter().map(|(c, g)| (c.as_str(), g.as_str())).collect();
     let level_of = |cal: &str| -> String {
         match calibration_factor {
@@ -71,16 +86,41 @@ pub fn study_statistics(
         }
         cells.entry(key).or_default().push(e.rmse_deg);
     }
-    let count = |pick: fn(&(String, String, String, String)) -> &String| {
+    order
+        .into_iter()
+        .map(|k| {
+            let values = &cells[&k];
+            let rmse_deg = values.iter().sum::<f64>() / values.len() as f64;
+            let (subject, calibration, filter, segment) = k;
+            AnovaCell { subject, calibration, filter, segment, rmse_deg }
+        })
+        .collect()
+}
+
+/// Compute the statistics of a study's validation evaluations.
+pub fn study_statistics(
+    evaluations: &[EvaluationRecord],
+    trials: &[TrialSummary],
+    filters: &[FilterKind],
+    calibration_factor: CalibrationFactor,
+) -> StudyStatistics {
+    let by_trials = trials.len() > 1;
+    let mut notes = Vec::new();
+    let table = anova_cells(evaluations, trials, filters, calibration_factor);
+    let count = |pick: fn(&AnovaCell) -> &String| {
         let mut v: Vec<&String> = Vec::new();
-        for k in &order {
+        for k in &table {
             if !v.contains(&pick(k)) {
                 v.push(pick(k));
             }
         }
         v.len()
     };
-    let levels = [("calibration", count(|k| &k.1)), ("filter", count(|k| &k.2)), ("segment", count(|k| &k.3))];
+    let levels = [
+        ("calibration", count(|k| &k.calibration)),
+        ("filter", count(|k| &k.filter)),
+        ("segment", count(|k| &k.segment)),
+    ];
     let kept: Vec<usize> = (0..3).filter(|&i| levels[i].1 > 1).collect();
     for (name, n) in levels.iter().filter(|(_, n)| *n <= 1) {
         notes.push(format!("The factor {name} has {n} level(s) in this study and is left out of the design."));
@@ -109,16 +149,11 @@ pub fn study_statistics(
         result.unavailable = Some("every factor has a single level".into());
         return result;
     }
-    let rows: Vec<LongRow> = order
+    let rows: Vec<LongRow> = table
         .iter()
         .map(|k| {
-            let values = &cells[k];
-            let levels_all = [k.1.clone(), k.2.clone(), k.3.clone()];
-            LongRow::new(
-                k.0.clone(),
-                kept.iter().map(|&i| levels_all[i].clone()),
-                values.iter().sum::<f64>() / values.len() as f64,
-            )
+            let levels_all = [k.calibration.clone(), k.filter.clone(), k.segment.clone()];
+            LongRow::new(k.subject.clone(), kept.iter().map(|&i| levels_all[i].clone()), k.rmse_deg)
         })
         .collect();
     let design = match RmDesign::from_long(&factor_names, &rows) {
