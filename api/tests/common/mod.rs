@@ -254,3 +254,27 @@ pub async fn install_write_faults(pool: &sqlx::SqlitePool, tables: &[&str]) {
         }
     }
 }
+
+/// A Python interpreter that imports every one of `modules`: `KFTUNE_PYTHON`, else the CI venv
+/// (`.ci/venv`, made by `.ci/run`), else `python3`. `None` means skip, with the reason
+/// printed — unless `KFTUNE_REQUIRE_PYTHON=1` (CI), which panics instead.
+pub fn python_with(modules: &[&str]) -> Option<PathBuf> {
+    let venv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../.ci/venv/bin/python");
+    let candidates: Vec<PathBuf> = match std::env::var_os("KFTUNE_PYTHON") {
+        Some(p) => vec![PathBuf::from(p)],
+        None => vec![venv, PathBuf::from("python3")],
+    };
+    let import = format!("import {}", modules.join(", "));
+    for python in &candidates {
+        let ok = std::process::Command::new(python).args(["-c", &import]).output().is_ok_and(|o| o.status.success());
+        if ok {
+            return Some(python.clone());
+        }
+    }
+    let why = format!("no Python that can `{import}` among {candidates:?} (bash .ci/run installs one into .ci/venv)");
+    if std::env::var("KFTUNE_REQUIRE_PYTHON").as_deref() == Ok("1") {
+        panic!("KFTUNE_REQUIRE_PYTHON=1 but {why}");
+    }
+    eprintln!("skipped: {why}");
+    None
+}
