@@ -145,7 +145,7 @@ async fn a_study_by_api_gives_the_cli_numbers() {
         .find(|r| {
             &r[col("element")] == "shank"
                 && &r[col("parameter")] == "sigma2_g"
-                && r[col("start")] == first["start"].to_string()
+                && r[col("start")].parse::<u64>().ok() == first["start"].as_u64()
                 && &r[col("filter")] == first["filter"].as_str().unwrap()
                 && &r[col("calibration")] == first["calibration"].as_str().unwrap()
         })
