@@ -33,6 +33,7 @@ use crate::filters::{
 
 /// How a gene maps onto a parameter between its bounds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Scale {
     /// value = lo · (hi/lo)^gene
@@ -43,6 +44,7 @@ pub enum Scale {
 
 /// One tunable parameter.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParameterDef {
     /// e.g. `trunk.sigma2_g`, `knee.sigma2_e`, `zeta`.
     pub name: String,
@@ -71,6 +73,7 @@ impl ParameterDef {
 
 /// An ordered list of parameters: the coordinates of a gene vector.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ParameterSpace {
     pub parameters: Vec<ParameterDef>,
 }
@@ -116,6 +119,7 @@ impl ParameterSpace {
 
 /// Bounds of the parameter kinds (see the module documentation for the reasons).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct Bounds {
     /// σ²g of the Local and Matricial filters.
@@ -191,6 +195,7 @@ impl Bounds {
 
 /// The search space of one filter on a trial with given segments and joints.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FilterSpace {
     pub kind: FilterKind,
     pub segments: Vec<String>,

@@ -9,6 +9,7 @@ use crate::protocol::Protocol;
 
 /// How each window's filter is started (SPEC §7).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "lowercase")]
 pub enum Initialisation {
     /// The paper's: each window starts a fresh filter, gyro angle from the accelerometer.
@@ -22,6 +23,7 @@ pub enum Initialisation {
 /// What one GA run's fitness is (SPEC §16).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Objective {
     /// The paper's: one GA run per optimisation window, fitness = that window's mean RMSE.
     #[default]
@@ -56,6 +58,7 @@ pub const MAX_RESTARTS: usize = 64;
 
 /// How calibrations enter the repeated-measures ANOVA.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(rename_all = "snake_case")]
 pub enum CalibrationFactor {
     /// One level per protocol group (`simplified`, `complex`, …), averaging the calibrations
@@ -68,6 +71,7 @@ pub enum CalibrationFactor {
 
 /// Statistics settings.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct StatisticsConfig {
     pub calibration_factor: CalibrationFactor,
@@ -77,6 +81,7 @@ pub struct StatisticsConfig {
 
 /// Everything that defines a study besides its trials.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(deny_unknown_fields, default)]
 pub struct StudyConfig {
     /// Filters to tune (default: local, matricial, markovian and the complementary peer).
@@ -125,6 +130,7 @@ impl Default for StudyConfig {
 
 /// A problem with a study configuration, naming the field.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ConfigProblem {
     pub field: String,
     pub message: String,

@@ -22,6 +22,7 @@ pub const BOOTSTRAP_REPLICATES: usize = 2000;
 
 /// One filter × calibration.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct VerdictRow {
     pub filter: String,
     pub calibration: String,
@@ -43,6 +44,7 @@ pub struct VerdictRow {
 
 /// A paired difference `a − b` of validation means.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Difference {
     /// `filter` (two filters, one calibration) or `calibration` (two calibrations, one filter).
     pub kind: String,
@@ -59,6 +61,7 @@ pub struct Difference {
 
 /// The verdict's uncertainty.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Verdict {
     /// `window` (optimisation and validation windows of one trial) or `trial`.
     pub bootstrap_unit: String,
