@@ -21,6 +21,8 @@ struct Cli {
 enum Command {
     /// Run the HTTP service and dashboard (SQLite in the working directory, bundled trial loaded on first start).
     Serve(cli::serve::ServeArgs),
+    /// Run queued studies from a database (no HTTP), beside `kftune serve --no-worker` or more workers.
+    Worker(cli::worker::WorkerArgs),
     /// Run a whole study offline on a trial directory and print Table 1.
     Tune(cli::tune::TuneArgs),
     /// Write a synthetic trial made by the simulator.
@@ -37,6 +39,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(a) => cli::serve::run(a),
+        Command::Worker(a) => cli::worker::run(a),
         Command::Tune(a) => cli::tune::run(a),
         Command::Simulate(a) => cli::simulate::run(a),
         Command::Validate(a) => cli::validate::run(a),

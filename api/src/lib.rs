@@ -26,7 +26,7 @@ pub mod server;
 pub(crate) mod service;
 pub mod store;
 
-pub use server::{AppState, ServerConfig, ServerHandle, start};
+pub use server::{AppState, ServerConfig, ServerHandle, WorkerConfig, WorkerHandle, start, start_worker};
 
 /// Now, in unix milliseconds (the time unit of every stored timestamp).
 pub fn now_ms() -> i64 {

@@ -23,7 +23,7 @@ use tokio::sync::watch;
 
 use crate::events::EventHub;
 use crate::jobs::{JobRunner, JobTiming};
-use crate::store::{SqliteStore, Store, SyncMode};
+use crate::store::{Store, SyncMode};
 
 /// How the service is set up.
 #[derive(Clone, Debug)]
@@ -49,6 +49,9 @@ pub struct ServerConfig {
     /// Commit durability of the SQLite database.
     pub sync: SyncMode,
     pub timing: JobTiming,
+    /// Run studies in this process (`false` for `kftune serve --no-worker`: an API-only
+    /// process, with `kftune worker` processes on the same database doing the work).
+    pub run_jobs: bool,
 }
 
 impl ServerConfig {
@@ -66,6 +69,7 @@ impl ServerConfig {
             load_bundled: true,
             sync: SyncMode::Full,
             timing: JobTiming::default(),
+            run_jobs: true,
         }
     }
 }
@@ -194,11 +198,7 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
         return Err(StartError::ZeroUploads);
     }
     let database = config.database_url.clone();
-    let store = SqliteStore::connect_with(&config.database_url, config.sync)
-        .await
-        .map_err(|cause| StartError::Open { database: database.clone(), cause })?;
-    store.migrate().await.map_err(|cause| StartError::Setup { database: database.clone(), cause })?;
-    let store: Arc<dyn Store> = Arc::new(store);
+    let store = open_store(&config.database_url, config.sync).await?;
     if config.load_bundled
         && let Some(t) = crate::bundled::load_once(store.as_ref())
             .await
@@ -207,8 +207,10 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
         tracing::info!(trial_id = t.id, name = %t.name, "bundled trial loaded");
     }
     let events = EventHub::default();
+    // An API-only process keeps a runner for its wake-ups and cancels, with a minimal pool.
+    let pool_threads = if config.run_jobs { config.workers } else { 1 };
     let jobs = Arc::new(
-        JobRunner::new(Arc::clone(&store), events.clone(), config.workers, config.timing).map_err(StartError::Pool)?,
+        JobRunner::new(Arc::clone(&store), events.clone(), pool_threads, config.timing).map_err(StartError::Pool)?,
     );
     let (shutdown_tx, shutdown_rx) = watch::channel(false);
     let listener = tokio::net::TcpListener::bind(config.bind).await.map_err(|e| StartError::Bind(config.bind, e))?;
@@ -230,7 +232,66 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
     };
     let app = crate::routes::router(state.clone());
     let server = tokio::spawn(crate::connections::serve(listener, app, config.connections, shutdown_rx.clone()));
-    let worker = tokio::spawn(jobs.run(shutdown_rx));
+    let worker = if config.run_jobs {
+        tokio::spawn(jobs.run(shutdown_rx))
+    } else {
+        tracing::info!("no job runner in this process (--no-worker): studies wait for a `kftune worker`");
+        tokio::spawn(async {})
+    };
     tracing::info!(%addr, "listening");
     Ok(ServerHandle { addr, state, shutdown: shutdown_tx, server, worker })
+}
+
+/// Open and migrate the database `url` names.
+async fn open_store(url: &str, sync: SyncMode) -> Result<Arc<dyn Store>, StartError> {
+    let store = crate::store::connect(url, sync)
+        .await
+        .map_err(|cause| StartError::Open { database: url.to_string(), cause })?;
+    store.migrate().await.map_err(|cause| StartError::Setup { database: url.to_string(), cause })?;
+    Ok(store)
+}
+
+/// How a `kftune worker` is set up: the database and its GA pool, no HTTP.
+#[derive(Clone, Debug)]
+pub struct WorkerConfig {
+    pub database_url: String,
+    /// Worker threads (the GA pool has [`crate::jobs::GA_THREADS_PER_WORKER`] times as many).
+    pub threads: usize,
+    pub sync: SyncMode,
+    pub timing: JobTiming,
+}
+
+/// A running job runner without HTTP.
+pub struct WorkerHandle {
+    pub worker_id: String,
+    shutdown: watch::Sender<bool>,
+    runner: tokio::task::JoinHandle<()>,
+}
+
+/// Start a job runner on `config.database_url` (migrated first), without HTTP: it claims
+/// and runs the studies queued by any process on that database.
+pub async fn start_worker(config: WorkerConfig) -> Result<WorkerHandle, StartError> {
+    let store = open_store(&config.database_url, config.sync).await?;
+    let jobs = Arc::new(
+        JobRunner::new(store, EventHub::default(), config.threads.max(1), config.timing).map_err(StartError::Pool)?,
+    );
+    let worker_id = jobs.worker_id().to_string();
+    let (shutdown, shutdown_rx) = watch::channel(false);
+    let runner = tokio::spawn(jobs.run(shutdown_rx));
+    Ok(WorkerHandle { worker_id, shutdown, runner })
+}
+
+impl WorkerHandle {
+    /// Stop gracefully: the study in flight is given back at the end of its generation.
+    pub async fn shutdown(self) {
+        let _ = self.shutdown.send(true);
+        let _ = self.runner.await;
+    }
+
+    /// Run until Ctrl-C or SIGTERM, then stop gracefully.
+    pub async fn run_until_signal(self) {
+        shutdown_signal().await;
+        tracing::info!("shutting down");
+        self.shutdown().await
+    }
 }

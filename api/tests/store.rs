@@ -1,15 +1,79 @@
-//! The storage contract, on the SQLite backend (in memory): the queue, leases and their
-//! fencing, cancellation and trial deletion. Times are given explicitly, so nothing here
-//! waits or depends on the clock. A second backend should pass the same checks.
+//! The storage contract, run on both backends: SQLite (in memory) and PostgreSQL (a fresh
+//! database per test, dropped after; skipped with a message when no server is reachable,
+//! unless `KFTUNE_REQUIRE_POSTGRES=1`). The queue, leases and their fencing, cancellation,
+//! trial deletion. Times are given explicitly, so nothing here waits or depends on the clock.
 
 mod common;
 
+use std::sync::Arc;
+
 use api::store::*;
 use common::install_write_faults;
+use common::postgres::PgTestDb;
 
-async fn store_with_study(runs: i64) -> (SqliteStore, i64, i64) {
-    let store = SqliteStore::connect("sqlite::memory:").await.unwrap();
+#[derive(Clone, Copy, Debug)]
+enum Backend {
+    Sqlite,
+    Postgres,
+}
+
+/// A fresh, migrated store; for PostgreSQL it holds the test database, dropped with it.
+struct Fresh {
+    store: Arc<dyn Store>,
+    _db: Option<PgTestDb>,
+}
+
+impl std::ops::Deref for Fresh {
+    type Target = dyn Store;
+    fn deref(&self) -> &dyn Store {
+        self.store.as_ref()
+    }
+}
+
+/// `None` when the PostgreSQL server is not reachable (and not required).
+async fn fresh(backend: Backend, test: &str) -> Option<Fresh> {
+    let (store, db) = match backend {
+        Backend::Sqlite => (connect("sqlite::memory:", SyncMode::Full).await.unwrap(), None),
+        Backend::Postgres => {
+            let db = PgTestDb::create(test).await?;
+            let store = connect(&db.url, SyncMode::Full).await.unwrap();
+            (store, Some(db))
+        }
+    };
     store.migrate().await.unwrap();
+    Some(Fresh { store, _db: db })
+}
+
+/// Each contract check as one test per backend: `name::sqlite` and `name::postgres`.
+macro_rules! on_both_backends {
+    ($($name:ident),* $(,)?) => {$(
+        mod $name {
+            #[tokio::test]
+            async fn sqlite() {
+                super::$name(super::Backend::Sqlite).await
+            }
+            #[tokio::test]
+            async fn postgres() {
+                super::$name(super::Backend::Postgres).await
+            }
+        }
+    )*};
+}
+
+on_both_backends!(
+    leases_fence_every_job_write,
+    a_released_job_is_claimable_at_once,
+    cancel_and_delete,
+    the_bundled_marker_inserts_once,
+    a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease,
+    a_retried_job_is_claimable_after_its_delay_with_its_count,
+    deleting_a_study_removes_its_runs_and_job_and_frees_its_trial,
+    two_claims_at_once_take_different_jobs,
+    json_documents_come_back_byte_for_byte,
+);
+
+async fn store_with_study(backend: Backend, runs: i64) -> Option<(Fresh, i64, i64)> {
+    let store = fresh(backend, "store contract").await?;
     let trial = store
         .insert_trial(NewTrial {
             name: "t".into(),
@@ -19,6 +83,11 @@ async fn store_with_study(runs: i64) -> (SqliteStore, i64, i64) {
         })
         .await
         .unwrap();
+    let id = add_study(&*store, trial.id, runs).await;
+    Some((store, trial.id, id))
+}
+
+async fn add_study(store: &dyn Store, trial: i64, runs: i64) -> i64 {
     let runs = (0..runs)
         .map(|i| NewGaRun {
             run_index: i,
@@ -29,19 +98,19 @@ async fn store_with_study(runs: i64) -> (SqliteStore, i64, i64) {
         })
         .collect();
     let CreateStudyOutcome::Created(study) = store
-        .create_study(NewStudy { config_json: "{}".into(), trial_ids: vec![trial.id], runs, generations_per_run: 10 })
+        .create_study(NewStudy { config_json: "{}".into(), trial_ids: vec![trial], runs, generations_per_run: 10 })
         .await
         .unwrap()
     else {
         panic!("the trial exists");
     };
     assert_eq!(study.state, StudyState::Queued);
-    (store, trial.id, study.id)
+    assert_eq!(study.trial_ids, vec![trial]);
+    study.id
 }
 
-#[tokio::test]
-async fn leases_fence_every_job_write() {
-    let (store, _, id) = store_with_study(2).await;
+async fn leases_fence_every_job_write(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 2).await else { return };
     let lease = 1_000;
     let job = store.claim_job("w1", 10_000, lease).await.unwrap().unwrap();
     assert_eq!((job.study_id, job.claims), (id, 1));
@@ -109,9 +178,8 @@ async fn leases_fence_every_job_write() {
     assert!(none.is_empty());
 }
 
-#[tokio::test]
-async fn a_released_job_is_claimable_at_once() {
-    let (store, _, id) = store_with_study(1).await;
+async fn a_released_job_is_claimable_at_once(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
     store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
     store.release_job("w1", id, 2_000).await.unwrap();
     assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
@@ -119,9 +187,8 @@ async fn a_released_job_is_claimable_at_once() {
     assert_eq!(job.claims, 2);
 }
 
-#[tokio::test]
-async fn cancel_and_delete() {
-    let (store, trial, id) = store_with_study(1).await;
+async fn cancel_and_delete(backend: Backend) {
+    let Some((store, trial, id)) = store_with_study(backend, 1).await else { return };
     // A trial a study uses stays.
     assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::InUse(s) if s == vec![id]));
     assert!(matches!(store.delete_trial(trial + 1).await.unwrap(), DeleteTrialOutcome::NotFound));
@@ -135,7 +202,7 @@ async fn cancel_and_delete() {
     assert!(matches!(store.request_cancel(id, 2_200).await.unwrap(), CancelOutcome::AlreadyFinished(_)));
     assert!(matches!(store.request_cancel(id + 1, 2_200).await.unwrap(), CancelOutcome::NotFound));
     // Queued (or its worker's lease expired): cancelled at once and dequeued.
-    let (store, _, id) = store_with_study(1).await;
+    let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
     assert!(
         matches!(store.request_cancel(id, 1_000).await.unwrap(), CancelOutcome::Cancelled(s) if s.state == StudyState::Cancelled)
     );
@@ -154,10 +221,8 @@ async fn cancel_and_delete() {
     assert_eq!(store.list_studies().await.unwrap().len(), 1);
 }
 
-#[tokio::test]
-async fn the_bundled_marker_inserts_once() {
-    let store = SqliteStore::connect("sqlite::memory:").await.unwrap();
-    store.migrate().await.unwrap();
+async fn the_bundled_marker_inserts_once(backend: Backend) {
+    let Some(store) = fresh(backend, "the_bundled_marker_inserts_once").await else { return };
     let new = || NewTrial {
         name: "b".into(),
         source: "bundled".into(),
@@ -169,9 +234,8 @@ async fn the_bundled_marker_inserts_once() {
     assert_eq!(store.list_trials().await.unwrap().len(), 1);
 }
 
-#[tokio::test]
-async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease() {
-    let (store, _, id) = store_with_study(3).await;
+async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 3).await else { return };
     let lease = 1_000;
     store.claim_job("w1", 10_000, lease).await.unwrap().unwrap();
     let batch: Vec<GenerationSave> = (0..3)
@@ -192,7 +256,7 @@ fn small_trial(name: &str) -> NewTrial {
 }
 
 #[tokio::test]
-async fn writes_work_again_after_a_transient_write_failure() {
+async fn writes_work_again_after_a_transient_write_failure_on_sqlite() {
     let dir = tempfile::tempdir().unwrap();
     let url = format!("sqlite://{}", dir.path().join("kftune.sqlite").display());
     let store = SqliteStore::connect(&url).await.unwrap();
@@ -218,9 +282,8 @@ async fn writes_work_again_after_a_transient_write_failure() {
     assert_eq!(store.list_trials().await.unwrap().len(), 25);
 }
 
-#[tokio::test]
-async fn a_retried_job_is_claimable_after_its_delay_with_its_count() {
-    let (store, _, id) = store_with_study(1).await;
+async fn a_retried_job_is_claimable_after_its_delay_with_its_count(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
     let job = store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
     assert_eq!(job.retries, 0);
     assert_eq!(store.retry_job("w1", id, 2_000, 5_000).await.unwrap(), Fenced::Written);
@@ -232,9 +295,8 @@ async fn a_retried_job_is_claimable_after_its_delay_with_its_count() {
     assert_eq!(store.retry_job("w1", id, 7_100, 5_000).await.unwrap(), Fenced::LeaseLost);
 }
 
-#[tokio::test]
-async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial() {
-    let (store, trial, id) = store_with_study(2).await;
+async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial(backend: Backend) {
+    let Some((store, trial, id)) = store_with_study(backend, 2).await else { return };
     store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
     assert!(store.delete_study(id).await.unwrap());
     assert!(!store.delete_study(id).await.unwrap());
@@ -244,4 +306,40 @@ async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial() {
     assert_eq!(store.save_generation("w1", id, 0, 1, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
     assert_eq!(store.end_job("w1", id, JobEnd::Cancelled, 1_200).await.unwrap(), Fenced::LeaseLost);
     assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::Deleted));
+}
+
+async fn two_claims_at_once_take_different_jobs(backend: Backend) {
+    let Some((store, trial, first)) = store_with_study(backend, 1).await else { return };
+    let second = add_study(&*store, trial, 1).await;
+    let (a, b) = tokio::join!(store.claim_job("w1", 1_000, 60_000), store.claim_job("w2", 1_000, 60_000));
+    let mut claimed = vec![a.unwrap().unwrap().study_id, b.unwrap().unwrap().study_id];
+    claimed.sort();
+    assert_eq!(claimed, vec![first, second]);
+    assert!(store.claim_job("w3", 1_000, 60_000).await.unwrap().is_none());
+}
+
+async fn json_documents_come_back_byte_for_byte(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
+    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    // Key order, spacing and a float's digits are kept as written (no JSONB normalisation).
+    let state = "{\"z\": 1, \"a\":[0.1000000000000000055511151231257827, 1e300]}";
+    assert_eq!(store.save_generation("w1", id, 0, 3, state, 1_100).await.unwrap(), Fenced::Written);
+    assert_eq!(store.ga_runs(id, true).await.unwrap()[0].ga_state.as_deref(), Some(state));
+    let result = "{\"b\":2,\"a\":1}";
+    assert_eq!(
+        store
+            .end_job("w1", id, JobEnd::Completed { result_json: result.into(), parameter_sets: vec![] }, 1_200)
+            .await
+            .unwrap(),
+        Fenced::Written
+    );
+    assert_eq!(store.study_result(id).await.unwrap().as_deref(), Some(result));
+}
+
+#[test]
+fn a_test_database_url_keeps_the_server_and_options() {
+    use common::postgres::with_database;
+    assert_eq!(with_database("postgres://u@h:5432/postgres", "x"), "postgres://u@h:5432/x");
+    assert_eq!(with_database("postgres://u@h/postgres?sslmode=disable", "x"), "postgres://u@h/x?sslmode=disable");
+    assert_eq!(with_database("postgres://u@h:5432", "x"), "postgres://u@h:5432/x");
 }

@@ -7,3 +7,4 @@ pub mod simulate;
 pub mod study_flags;
 pub mod tune;
 pub mod validate;
+pub mod worker;

@@ -12,7 +12,8 @@ use api::store::SyncMode;
 
 #[derive(clap::Args)]
 pub struct ServeArgs {
-    /// Database URL: `sqlite://PATH` (created if missing) or `sqlite::memory:`.
+    /// Database URL: `sqlite://PATH` (created if missing), `sqlite::memory:`, or
+    /// `postgres://USER@HOST:PORT/DB` (an existing PostgreSQL database; migrated on start).
     #[arg(long, default_value = "sqlite://kftune.sqlite")]
     pub database: String,
     /// Address to listen on. Any non-loopback address needs an API token.
@@ -52,9 +53,13 @@ pub struct ServeArgs {
     /// power cut) or `normal` (survives a killed process, not an OS crash; faster).
     #[arg(long, default_value = "full", value_parser = parse_sync)]
     pub sync: SyncMode,
+    /// Run no studies in this process (API only): `kftune worker` processes on the same
+    /// database do the work.
+    #[arg(long)]
+    pub no_worker: bool,
 }
 
-fn parse_sync(s: &str) -> Result<SyncMode, String> {
+pub(crate) fn parse_sync(s: &str) -> Result<SyncMode, String> {
     match s {
         "full" => Ok(SyncMode::Full),
         "normal" => Ok(SyncMode::Normal),
@@ -89,6 +94,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     config.connections.header_read_timeout = Duration::from_secs_f64(args.header_timeout_seconds);
     config.load_bundled = !args.no_bundled;
     config.sync = args.sync;
+    config.run_jobs = !args.no_worker;
     config.timing = JobTiming::with_lease(Duration::from_secs_f64(args.lease_seconds));
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;
     runtime.block_on(async {

@@ -17,10 +17,15 @@ impl Server {
     /// `kftune serve` on `database`, at a free loopback port, with `extra` flags; its log is
     /// appended to `log` (a restart on the same database keeps the earlier lines).
     pub fn start(database: &Path, log: &Path, extra: &[&str]) -> Self {
+        Self::start_url(&format!("sqlite://{}", database.display()), log, extra)
+    }
+
+    /// `kftune serve` on the database URL `database` (any backend).
+    pub fn start_url(database: &str, log: &Path, extra: &[&str]) -> Self {
         let stderr = std::fs::OpenOptions::new().create(true).append(true).open(log).expect("server log file");
         let mut child = Command::new(env!("CARGO_BIN_EXE_kftune"))
             .args(["serve", "--bind", "127.0.0.1:0", "--workers", "2", "--database"])
-            .arg(format!("sqlite://{}", database.display()))
+            .arg(database)
             .args(extra)
             .env_remove("KFTUNE_API_TOKEN")
             .env("NO_COLOR", "1")

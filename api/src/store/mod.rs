@@ -1,5 +1,6 @@
-//! Storage behind one interface, so a second backend (PostgreSQL, many workers on one
-//! database) can be added without touching the handlers or the job runner.
+//! Storage behind one interface with two backends, chosen by the database URL's scheme
+//! ([`connect`]): SQLite (the default, one process) and PostgreSQL (many processes on one
+//! database), without touching the handlers or the job runner.
 //!
 //! The [`Store`] trait speaks in the service's own records; JSON columns hold the
 //! optimizer's serde types (`Trial`, `StudyConfig`, `GaState`, `GaRunResult`,
@@ -10,12 +11,32 @@
 //! (returning [`Fenced::LeaseLost`]) when another worker has taken the job over, so a
 //! worker that stalled past its lease cannot overwrite its successor's progress.
 
+pub mod postgres;
 pub mod sqlite;
+
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+pub use postgres::PgStore;
 pub use sqlite::{SqliteStore, SyncMode};
+
+/// Whether `url` names a PostgreSQL database (`postgres://` or `postgresql://`).
+pub fn is_postgres_url(url: &str) -> bool {
+    url.starts_with("postgres://") || url.starts_with("postgresql://")
+}
+
+/// Open the backend `url` names: PostgreSQL for `postgres://…` / `postgresql://…`, SQLite
+/// otherwise (`sqlite://PATH`, `sqlite::memory:`). `sync` applies to SQLite only
+/// (PostgreSQL commits are durable by its own setting).
+pub async fn connect(url: &str, sync: SyncMode) -> StoreResult<Arc<dyn Store>> {
+    Ok(if is_postgres_url(url) {
+        Arc::new(PgStore::connect(url).await?)
+    } else {
+        Arc::new(SqliteStore::connect_with(url, sync).await?)
+    })
+}
 
 /// A storage failure (the database, or a stored document that no longer parses). The
 /// message includes the driver's text, so the driver's error is not also its `source`

@@ -3,6 +3,8 @@
 //! (`Study::run_all`) to compare numbers with.
 #![allow(dead_code)]
 
+pub mod postgres;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -1,0 +1,655 @@
+//! The PostgreSQL backend: many processes (API servers, workers) on one database, chosen by
+//! a `postgres://` or `postgresql://` URL. Migrations live in `migrations/postgres/`.
+//!
+//! Transactions run at READ COMMITTED, so every check-then-write takes row locks in one
+//! order — the `jobs` row first, then `studies` — which is what makes two workers' writes
+//! serialise as SQLite's `BEGIN IMMEDIATE` does: the fence (`holds_lease`) locks the job row
+//! (`FOR UPDATE`, or `FOR SHARE` for the per-generation saves), so a claim of an expired
+//! lease cannot commit between a worker's fence check and its write. A claim skips job rows
+//! another transaction has locked (`FOR UPDATE SKIP LOCKED`) instead of queueing behind them.
+//! JSON documents are TEXT, so they come back byte for byte. Commits are durable
+//! (PostgreSQL's default `synchronous_commit = on`).
+
+use std::str::FromStr;
+use std::time::Duration;
+
+use serde_json::Value;
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
+use sqlx::{PgPool, Row};
+
+use super::*;
+
+/// PostgreSQL storage.
+#[derive(Clone)]
+pub struct PgStore {
+    pool: PgPool,
+}
+
+/// The `meta` row `/healthz` rewrites to learn whether the database can be written.
+const WRITE_PROBE_KEY: &str = "health_write_probe";
+
+type PgTx<'c> = sqlx::Transaction<'c, sqlx::Postgres>;
+
+impl PgStore {
+    /// Connect to `url`, e.g. `postgres://user@host:5432/kftune` (the database must exist).
+    pub async fn connect(url: &str) -> StoreResult<Self> {
+        let options = PgConnectOptions::from_str(url)?;
+        let pool = PgPoolOptions::new()
+            .max_connections(8)
+            .acquire_timeout(Duration::from_secs(10))
+            .connect_with(options)
+            .await?;
+        Ok(Self { pool })
+    }
+
+    /// The pool, for tests that inspect the database.
+    pub fn pool(&self) -> &PgPool {
+        &self.pool
+    }
+}
+
+fn parse_json(text: &str, what: &str) -> StoreResult<Value> {
+    serde_json::from_str(text).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
+}
+
+fn trial_record(row: &PgRow) -> StoreResult<TrialRecord> {
+    Ok(TrialRecord {
+        id: row.try_get("id")?,
+        name: row.try_get("name")?,
+        source: row.try_get("source")?,
+        created_at: row.try_get("created_at")?,
+        summary: parse_json(&row.try_get::<String, _>("summary")?, "trial summary")?,
+    })
+}
+
+/// A study row with its progress derived from its GA runs, as the SQLite backend computes
+/// it (PostgreSQL's `sum` of BIGINT is NUMERIC, hence the cast).
+const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_runs_total, s.generations_total, \
+     s.error, s.created_at, s.updated_at, s.started_at, s.finished_at, \
+     (SELECT count(*) FROM ga_runs g WHERE g.study_id = s.id AND g.status = 'done') AS ga_runs_done, \
+     (SELECT coalesce(sum(CASE WHEN g.status = 'done' THEN s.generations_total / greatest(s.ga_runs_total, 1) \
+         ELSE least(coalesce(g.generation, 0), s.generations_total / greatest(s.ga_runs_total, 1)) END), 0)::bigint \
+         FROM ga_runs g WHERE g.study_id = s.id) AS generations_done, \
+     (SELECT string_agg(t.trial_id::text, ',' ORDER BY t.position) FROM study_trials t WHERE t.study_id = s.id) AS trial_ids";
+
+fn study_record(row: &PgRow) -> StoreResult<StudyRecord> {
+    let ids: Option<String> = row.try_get("trial_ids")?;
+    let trial_ids = ids
+        .unwrap_or_default()
+        .split(',')
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<i64>().map_err(|e| StoreError::Corrupt(format!("trial id {s:?}: {e}"))))
+        .collect::<StoreResult<Vec<i64>>>()?;
+    Ok(StudyRecord {
+        id: row.try_get("id")?,
+        state: StudyState::parse(&row.try_get::<String, _>("state")?)?,
+        trial_ids,
+        config: parse_json(&row.try_get::<String, _>("config")?, "study config")?,
+        progress: Progress {
+            ga_runs_done: row.try_get("ga_runs_done")?,
+            ga_runs_total: row.try_get("ga_runs_total")?,
+            generations_done: row.try_get("generations_done")?,
+            generations_total: row.try_get("generations_total")?,
+        },
+        error: row.try_get("error")?,
+        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
+        created_at: row.try_get("created_at")?,
+        updated_at: row.try_get("updated_at")?,
+        started_at: row.try_get("started_at")?,
+        finished_at: row.try_get("finished_at")?,
+    })
+}
+
+async fn fetch_study<'e, E: sqlx::PgExecutor<'e>>(executor: E, id: i64) -> StoreResult<Option<StudyRecord>> {
+    let sql = format!("SELECT {STUDY_COLUMNS} FROM studies s WHERE s.id = $1");
+    sqlx::query(&sql).bind(id).fetch_optional(executor).await?.as_ref().map(study_record).transpose()
+}
+
+async fn insert_trial_row(tx: &mut PgTx<'_>, trial: &NewTrial, now: i64) -> StoreResult<i64> {
+    Ok(sqlx::query_scalar(
+        "INSERT INTO trials (name, source, created_at, summary, trial) VALUES ($1, $2, $3, $4, $5) RETURNING id",
+    )
+    .bind(&trial.name)
+    .bind(&trial.source)
+    .bind(now)
+    .bind(trial.summary.to_string())
+    .bind(&trial.trial_json)
+    .fetch_one(&mut **tx)
+    .await?)
+}
+
+/// Whether trial `id` exists; locks it against deletion until the transaction ends.
+async fn lock_trial(tx: &mut PgTx<'_>, id: i64, lock: &str) -> StoreResult<bool> {
+    let sql = format!("SELECT id FROM trials WHERE id = $1 {lock}");
+    let found: Option<i64> = sqlx::query_scalar(&sql).bind(id).fetch_optional(&mut **tx).await?;
+    Ok(found.is_some())
+}
+
+/// Whether `worker` holds the job of `study_id` now (the fence of every job-side write),
+/// locking the job row with `lock` (`FOR UPDATE` or `FOR SHARE`) until the transaction ends.
+async fn holds_lease(tx: &mut PgTx<'_>, worker: &str, study_id: i64, now_ms: i64, lock: &str) -> StoreResult<bool> {
+    let sql =
+        format!("SELECT 1::bigint FROM jobs WHERE study_id = $1 AND lease_owner = $2 AND lease_expires_at > $3 {lock}");
+    let held: Option<i64> =
+        sqlx::query_scalar(&sql).bind(study_id).bind(worker).bind(now_ms).fetch_optional(&mut **tx).await?;
+    Ok(held.is_some())
+}
+
+async fn give_back(
+    pool: &PgPool,
+    worker: &str,
+    study_id: i64,
+    now_ms: i64,
+    retry_delay_ms: Option<i64>,
+) -> StoreResult<Fenced> {
+    let mut tx = pool.begin().await?;
+    if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR UPDATE").await? {
+        return Ok(Fenced::LeaseLost);
+    }
+    sqlx::query(
+        "UPDATE jobs SET lease_owner = NULL, lease_expires_at = $1, retries = retries + $2 WHERE study_id = $3",
+    )
+    .bind(retry_delay_ms.map_or(0, |d| now_ms + d))
+    .bind(i64::from(retry_delay_ms.is_some()))
+    .bind(study_id)
+    .execute(&mut *tx)
+    .await?;
+    sqlx::query("UPDATE studies SET state = 'queued', updated_at = $1 WHERE id = $2 AND state = 'running'")
+        .bind(now_ms)
+        .bind(study_id)
+        .execute(&mut *tx)
+        .await?;
+    tx.commit().await?;
+    Ok(Fenced::Written)
+}
+
+fn ga_run_record(row: &PgRow) -> StoreResult<GaRunRecord> {
+    Ok(GaRunRecord {
+        run_index: row.try_get("run_index")?,
+        trial_index: row.try_get("trial_index")?,
+        filter: row.try_get("filter")?,
+        calibration: row.try_get("calibration")?,
+        start_point: row.try_get("start_point")?,
+        status: RunStatus::parse(&row.try_get::<String, _>("status")?)?,
+        generation: row.try_get("generation")?,
+        attempts: row.try_get("attempts")?,
+        resumed_from: row.try_get("resumed_from")?,
+        updated_at: row.try_get("updated_at")?,
+        ga_state: row.try_get("ga_state")?,
+        result: row.try_get("result")?,
+    })
+}
+
+fn parameter_row(row: &PgRow) -> StoreResult<ParameterRow> {
+    Ok(ParameterRow {
+        study_id: row.try_get("study_id")?,
+        run_index: row.try_get("run_index")?,
+        trial_id: row.try_get("trial_id")?,
+        trial_name: row.try_get("trial_name")?,
+        filter: row.try_get("filter")?,
+        calibration: row.try_get("calibration")?,
+        start_point: row.try_get("start_point")?,
+        training_rmse_deg: row.try_get("training_rmse_deg")?,
+        segments: serde_json::from_str(&row.try_get::<String, _>("segments")?)
+            .map_err(|e| StoreError::Corrupt(format!("segment names: {e}")))?,
+        parameter_set: parse_json(&row.try_get::<String, _>("parameter_set")?, "parameter set")?,
+    })
+}
+
+#[async_trait::async_trait]
+impl Store for PgStore {
+    async fn migrate(&self) -> StoreResult<()> {
+        sqlx::migrate!("../migrations/postgres").run(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn ping(&self) -> StoreResult<()> {
+        sqlx::query("SELECT 1").execute(&self.pool).await?;
+        Ok(())
+    }
+
+    async fn probe_write(&self) -> StoreResult<()> {
+        sqlx::query(
+            "INSERT INTO meta (key, value) VALUES ($1, $2) ON CONFLICT (key) DO UPDATE SET value = excluded.value",
+        )
+        .bind(WRITE_PROBE_KEY)
+        .bind(crate::now_ms().to_string())
+        .execute(&self.pool)
+        .await?;
+        Ok(())
+    }
+
+    async fn insert_trial(&self, trial: NewTrial) -> StoreResult<TrialRecord> {
+        let now = crate::now_ms();
+        let mut tx = self.pool.begin().await?;
+        let id = insert_trial_row(&mut tx, &trial, now).await?;
+        tx.commit().await?;
+        Ok(TrialRecord { id, name: trial.name, source: trial.source, created_at: now, summary: trial.summary })
+    }
+
+    async fn insert_trial_once(&self, once_key: &str, trial: NewTrial) -> StoreResult<Option<TrialRecord>> {
+        let now = crate::now_ms();
+        let mut tx = self.pool.begin().await?;
+        // Taking the marker first makes a second process's insert wait for this transaction
+        // and then find the marker set (ON CONFLICT after the first commits).
+        let taken: Option<String> = sqlx::query_scalar(
+            "INSERT INTO meta (key, value) VALUES ($1, '') ON CONFLICT (key) DO NOTHING RETURNING key",
+        )
+        .bind(once_key)
+        .fetch_optional(&mut *tx)
+        .await?;
+        if taken.is_none() {
+            return Ok(None);
+        }
+        let id = insert_trial_row(&mut tx, &trial, now).await?;
+        sqlx::query("UPDATE meta SET value = $1 WHERE key = $2")
+            .bind(id.to_string())
+            .bind(once_key)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(Some(TrialRecord { id, name: trial.name, source: trial.source, created_at: now, summary: trial.summary }))
+    }
+
+    async fn list_trials(&self) -> StoreResult<Vec<TrialRecord>> {
+        sqlx::query("SELECT id, name, source, created_at, summary FROM trials ORDER BY id")
+            .fetch_all(&self.pool)
+            .await?
+            .iter()
+            .map(trial_record)
+            .collect()
+    }
+
+    async fn get_trial(&self, id: i64) -> StoreResult<Option<TrialRecord>> {
+        sqlx::query("SELECT id, name, source, created_at, summary FROM trials WHERE id = $1")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .as_ref()
+            .map(trial_record)
+            .transpose()
+    }
+
+    async fn trial_data(&self, id: i64) -> StoreResult<Option<String>> {
+        Ok(sqlx::query_scalar("SELECT trial FROM trials WHERE id = $1").bind(id).fetch_optional(&self.pool).await?)
+    }
+
+    async fn delete_trial(&self, id: i64) -> StoreResult<DeleteTrialOutcome> {
+        let mut tx = self.pool.begin().await?;
+        // FOR UPDATE waits for a study being created on this trial (it holds FOR KEY SHARE).
+        if !lock_trial(&mut tx, id, "FOR UPDATE").await? {
+            return Ok(DeleteTrialOutcome::NotFound);
+        }
+        let users: Vec<i64> =
+            sqlx::query_scalar("SELECT DISTINCT study_id FROM study_trials WHERE trial_id = $1 ORDER BY study_id")
+                .bind(id)
+                .fetch_all(&mut *tx)
+                .await?;
+        if !users.is_empty() {
+            return Ok(DeleteTrialOutcome::InUse(users));
+        }
+        sqlx::query("DELETE FROM trials WHERE id = $1").bind(id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(DeleteTrialOutcome::Deleted)
+    }
+
+    async fn create_study(&self, study: NewStudy) -> StoreResult<CreateStudyOutcome> {
+        let now = crate::now_ms();
+        let mut tx = self.pool.begin().await?;
+        for (position, id) in study.trial_ids.iter().enumerate() {
+            if !lock_trial(&mut tx, *id, "FOR KEY SHARE").await? {
+                return Ok(CreateStudyOutcome::UnknownTrial { position, id: *id });
+            }
+        }
+        let runs_total = study.runs.len() as i64;
+        let study_id: i64 = sqlx::query_scalar(
+            "INSERT INTO studies (config, state, ga_runs_total, generations_total, created_at, updated_at) \
+             VALUES ($1, 'queued', $2, $3, $4, $5) RETURNING id",
+        )
+        .bind(&study.config_json)
+        .bind(runs_total)
+        .bind(runs_total * study.generations_per_run)
+        .bind(now)
+        .bind(now)
+        .fetch_one(&mut *tx)
+        .await?;
+        for (position, id) in study.trial_ids.iter().enumerate() {
+            sqlx::query("INSERT INTO study_trials (study_id, position, trial_id) VALUES ($1, $2, $3)")
+                .bind(study_id)
+                .bind(position as i64)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        for run in &study.runs {
+            sqlx::query(
+                "INSERT INTO ga_runs (study_id, run_index, trial_index, filter, calibration, start_point, status, updated_at) \
+                 VALUES ($1, $2, $3, $4, $5, $6, 'pending', $7)",
+            )
+            .bind(study_id)
+            .bind(run.run_index)
+            .bind(run.trial_index)
+            .bind(&run.filter)
+            .bind(&run.calibration)
+            .bind(run.start_point)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        }
+        sqlx::query("INSERT INTO jobs (study_id, enqueued_at) VALUES ($1, $2)")
+            .bind(study_id)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
+        let record = fetch_study(&mut *tx, study_id).await?.expect("the study was just inserted");
+        tx.commit().await?;
+        Ok(CreateStudyOutcome::Created(record))
+    }
+
+    async fn list_studies(&self) -> StoreResult<Vec<StudyRecord>> {
+        let sql = format!("SELECT {STUDY_COLUMNS} FROM studies s ORDER BY s.id");
+        sqlx::query(&sql).fetch_all(&self.pool).await?.iter().map(study_record).collect()
+    }
+
+    async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>> {
+        fetch_study(&self.pool, id).await
+    }
+
+    async fn study_result(&self, id: i64) -> StoreResult<Option<String>> {
+        Ok(sqlx::query_scalar("SELECT result FROM studies WHERE id = $1 AND state = 'completed'")
+            .bind(id)
+            .fetch_optional(&self.pool)
+            .await?
+            .flatten())
+    }
+
+    async fn ga_runs(&self, study_id: i64, with_documents: bool) -> StoreResult<Vec<GaRunRecord>> {
+        let documents =
+            if with_documents { "ga_state, result" } else { "NULL::text AS ga_state, NULL::text AS result" };
+        let sql = format!(
+            "SELECT run_index, trial_index, filter, calibration, start_point, status, generation, attempts, \
+             resumed_from, updated_at, {documents} FROM ga_runs WHERE study_id = $1 ORDER BY run_index"
+        );
+        sqlx::query(&sql).bind(study_id).fetch_all(&self.pool).await?.iter().map(ga_run_record).collect()
+    }
+
+    async fn request_cancel(&self, id: i64, now_ms: i64) -> StoreResult<CancelOutcome> {
+        let mut tx = self.pool.begin().await?;
+        // Lock order: the job row, then the study row (as claims and fenced writes do).
+        let lease: Option<(Option<String>, i64)> =
+            sqlx::query_as("SELECT lease_owner, lease_expires_at FROM jobs WHERE study_id = $1 FOR UPDATE")
+                .bind(id)
+                .fetch_optional(&mut *tx)
+                .await?;
+        let exists: Option<i64> = sqlx::query_scalar("SELECT id FROM studies WHERE id = $1 FOR UPDATE")
+            .bind(id)
+            .fetch_optional(&mut *tx)
+            .await?;
+        if exists.is_none() {
+            return Ok(CancelOutcome::NotFound);
+        }
+        let study = fetch_study(&mut *tx, id).await?.expect("the study row is locked");
+        if study.state.is_terminal() {
+            return Ok(CancelOutcome::AlreadyFinished(study));
+        }
+        // A queued study nobody holds is cancelled here and now; one a worker holds (or
+        // whose lease merely expired) is flagged, and its worker stops it.
+        let held = lease.is_some_and(|(owner, expires)| owner.is_some() && expires > now_ms);
+        if !held {
+            sqlx::query(
+                "UPDATE studies SET state = 'cancelled', cancel_requested = 1, updated_at = $1, finished_at = $1 WHERE id = $2",
+            )
+            .bind(now_ms)
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
+            sqlx::query("DELETE FROM jobs WHERE study_id = $1").bind(id).execute(&mut *tx).await?;
+        } else {
+            sqlx::query("UPDATE studies SET cancel_requested = 1, updated_at = $1 WHERE id = $2")
+                .bind(now_ms)
+                .bind(id)
+                .execute(&mut *tx)
+                .await?;
+        }
+        let study = fetch_study(&mut *tx, id).await?.expect("the study exists in this transaction");
+        tx.commit().await?;
+        Ok(if held { CancelOutcome::Requested(study) } else { CancelOutcome::Cancelled(study) })
+    }
+
+    async fn delete_study(&self, id: i64) -> StoreResult<bool> {
+        let mut tx = self.pool.begin().await?;
+        // The job row first (lock order), then the cascade.
+        sqlx::query("SELECT 1 FROM jobs WHERE study_id = $1 FOR UPDATE").bind(id).execute(&mut *tx).await?;
+        let deleted = sqlx::query("DELETE FROM studies WHERE id = $1").bind(id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(deleted.rows_affected() == 1)
+    }
+
+    async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>> {
+        let mut tx = self.pool.begin().await?;
+        let study_id: Option<i64> = sqlx::query_scalar(
+            "SELECT study_id FROM jobs WHERE lease_expires_at <= $1 ORDER BY enqueued_at, study_id \
+             LIMIT 1 FOR UPDATE SKIP LOCKED",
+        )
+        .bind(now_ms)
+        .fetch_optional(&mut *tx)
+        .await?;
+        let Some(study_id) = study_id else {
+            return Ok(None);
+        };
+        let (claims, retries): (i64, i64) = sqlx::query_as(
+            "UPDATE jobs SET lease_owner = $1, lease_expires_at = $2, heartbeat_at = $3, claims = claims + 1 \
+             WHERE study_id = $4 RETURNING claims, retries",
+        )
+        .bind(worker)
+        .bind(now_ms + lease_ms)
+        .bind(now_ms)
+        .bind(study_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let config_json: String = sqlx::query_scalar(
+            "UPDATE studies SET state = 'running', updated_at = $1, started_at = coalesce(started_at, $1) \
+             WHERE id = $2 RETURNING config",
+        )
+        .bind(now_ms)
+        .bind(study_id)
+        .fetch_one(&mut *tx)
+        .await?;
+        let trial_ids: Vec<i64> =
+            sqlx::query_scalar("SELECT trial_id FROM study_trials WHERE study_id = $1 ORDER BY position")
+                .bind(study_id)
+                .fetch_all(&mut *tx)
+                .await?;
+        tx.commit().await?;
+        Ok(Some(ClaimedJob { study_id, config_json, trial_ids, claims, retries }))
+    }
+
+    async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
+        let mut tx = self.pool.begin().await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR UPDATE").await? {
+            return Ok(Heartbeat::LeaseLost);
+        }
+        sqlx::query("UPDATE jobs SET lease_expires_at = $1, heartbeat_at = $2 WHERE study_id = $3")
+            .bind(now_ms + lease_ms)
+            .bind(now_ms)
+            .bind(study_id)
+            .execute(&mut *tx)
+            .await?;
+        let cancel: i64 = sqlx::query_scalar("SELECT cancel_requested FROM studies WHERE id = $1")
+            .bind(study_id)
+            .fetch_one(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(Heartbeat::Renewed { cancel_requested: cancel != 0 })
+    }
+
+    async fn start_run(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        resumed_from: Option<i64>,
+        now_ms: i64,
+    ) -> StoreResult<Fenced> {
+        let mut tx = self.pool.begin().await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR SHARE").await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        sqlx::query(
+            "UPDATE ga_runs SET attempts = attempts + 1, resumed_from = $1, updated_at = $2 \
+             WHERE study_id = $3 AND run_index = $4 AND status != 'done'",
+        )
+        .bind(resumed_from)
+        .bind(now_ms)
+        .bind(study_id)
+        .bind(run_index)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(Fenced::Written)
+    }
+
+    // One transaction (one commit) for the batch, fenced once by a share lock on the job
+    // row: a takeover's claim cannot commit until this batch has.
+    async fn save_generations(
+        &self,
+        worker: &str,
+        study_id: i64,
+        saves: &[GenerationSave],
+        now_ms: i64,
+    ) -> StoreResult<Vec<Fenced>> {
+        let mut tx = self.pool.begin().await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR SHARE").await? {
+            return Ok(vec![Fenced::LeaseLost; saves.len()]);
+        }
+        let mut out = Vec::with_capacity(saves.len());
+        for save in saves {
+            let done = sqlx::query(
+                "UPDATE ga_runs SET status = 'running', generation = $1, ga_state = $2, updated_at = $3 \
+                 WHERE study_id = $4 AND run_index = $5 AND status != 'done'",
+            )
+            .bind(save.generation)
+            .bind(&save.ga_state_json)
+            .bind(now_ms)
+            .bind(study_id)
+            .bind(save.run_index)
+            .execute(&mut *tx)
+            .await?;
+            out.push(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost });
+        }
+        tx.commit().await?;
+        Ok(out)
+    }
+
+    async fn finish_run(
+        &self,
+        worker: &str,
+        study_id: i64,
+        run_index: i64,
+        result_json: &str,
+        now_ms: i64,
+    ) -> StoreResult<Fenced> {
+        let mut tx = self.pool.begin().await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR SHARE").await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        // The final GA state is inside the result; the separate copy is no longer needed.
+        let done = sqlx::query(
+            "UPDATE ga_runs SET status = 'done', result = $1, ga_state = NULL, updated_at = $2 \
+             WHERE study_id = $3 AND run_index = $4 AND status != 'done'",
+        )
+        .bind(result_json)
+        .bind(now_ms)
+        .bind(study_id)
+        .bind(run_index)
+        .execute(&mut *tx)
+        .await?;
+        tx.commit().await?;
+        Ok(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost })
+    }
+
+    async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
+        let mut tx = self.pool.begin().await?;
+        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR UPDATE").await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        match end {
+            JobEnd::Completed { result_json, parameter_sets } => {
+                sqlx::query(
+                    "UPDATE studies SET state = 'completed', result = $1, updated_at = $2, finished_at = $2 WHERE id = $3",
+                )
+                .bind(&result_json)
+                .bind(now_ms)
+                .bind(study_id)
+                .execute(&mut *tx)
+                .await?;
+                for p in &parameter_sets {
+                    sqlx::query(
+                        "INSERT INTO parameter_sets (study_id, run_index, trial_id, trial_name, filter, calibration, \
+                         start_point, training_rmse_deg, segments, parameter_set) \
+                         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
+                    )
+                    .bind(study_id)
+                    .bind(p.run_index)
+                    .bind(p.trial_id)
+                    .bind(&p.trial_name)
+                    .bind(&p.filter)
+                    .bind(&p.calibration)
+                    .bind(p.start_point)
+                    .bind(p.training_rmse_deg)
+                    .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
+                    .bind(p.parameter_set.to_string())
+                    .execute(&mut *tx)
+                    .await?;
+                }
+            }
+            JobEnd::Failed { error } => {
+                sqlx::query(
+                    "UPDATE studies SET state = 'failed', error = $1, updated_at = $2, finished_at = $2 WHERE id = $3",
+                )
+                .bind(error)
+                .bind(now_ms)
+                .bind(study_id)
+                .execute(&mut *tx)
+                .await?;
+            }
+            JobEnd::Cancelled => {
+                sqlx::query("UPDATE studies SET state = 'cancelled', updated_at = $1, finished_at = $1 WHERE id = $2")
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .execute(&mut *tx)
+                    .await?;
+            }
+        }
+        sqlx::query("DELETE FROM jobs WHERE study_id = $1").bind(study_id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(Fenced::Written)
+    }
+
+    async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()> {
+        give_back(&self.pool, worker, study_id, now_ms, None).await.map(|_| ())
+    }
+
+    async fn retry_job(&self, worker: &str, study_id: i64, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
+        give_back(&self.pool, worker, study_id, now_ms, Some(delay_ms)).await
+    }
+
+    async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>> {
+        sqlx::query(
+            "SELECT study_id, run_index, trial_id, trial_name, filter, calibration, start_point, training_rmse_deg, \
+             segments, parameter_set FROM parameter_sets \
+             WHERE ($1::text IS NULL OR filter = $1) AND ($2::text IS NULL OR calibration = $2) \
+               AND ($3::bigint IS NULL OR trial_id = $3) AND ($4::bigint IS NULL OR study_id = $4) \
+             ORDER BY study_id, run_index",
+        )
+        .bind(&query.filter)
+        .bind(&query.calibration)
+        .bind(query.trial_id)
+        .bind(query.study_id)
+        .fetch_all(&self.pool)
+        .await?
+        .iter()
+        .map(parameter_row)
+        .collect()
+    }
+}
