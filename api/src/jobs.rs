@@ -186,6 +186,13 @@ impl JobRunner {
         })
     }
 
+    /// Run under a stable identity (`kftune worker --worker-id`): a restarted worker then
+    /// takes back at once the study it held when it died. One process per id at a time.
+    pub fn with_worker_id(mut self, id: impl Into<String>) -> Self {
+        self.worker_id = id.into();
+        self
+    }
+
     pub fn worker_id(&self) -> &str {
         &self.worker_id
     }

@@ -259,6 +259,8 @@ pub struct WorkerConfig {
     pub threads: usize,
     pub sync: SyncMode,
     pub timing: JobTiming,
+    /// A stable identity; `None`: one made up for this process (pid and start time).
+    pub worker_id: Option<String>,
 }
 
 /// A running job runner without HTTP.
@@ -272,9 +274,12 @@ pub struct WorkerHandle {
 /// and runs the studies queued by any process on that database.
 pub async fn start_worker(config: WorkerConfig) -> Result<WorkerHandle, StartError> {
     let store = open_store(&config.database_url, config.sync).await?;
-    let jobs = Arc::new(
-        JobRunner::new(store, EventHub::default(), config.threads.max(1), config.timing).map_err(StartError::Pool)?,
-    );
+    let mut jobs =
+        JobRunner::new(store, EventHub::default(), config.threads.max(1), config.timing).map_err(StartError::Pool)?;
+    if let Some(id) = config.worker_id {
+        jobs = jobs.with_worker_id(id);
+    }
+    let jobs = Arc::new(jobs);
     let worker_id = jobs.worker_id().to_string();
     let (shutdown, shutdown_rx) = watch::channel(false);
     let runner = tokio::spawn(jobs.run(shutdown_rx));

@@ -70,6 +70,7 @@ on_both_backends!(
     deleting_a_study_removes_its_runs_and_job_and_frees_its_trial,
     two_claims_at_once_take_different_jobs,
     json_documents_come_back_byte_for_byte,
+    a_restarted_worker_takes_back_its_own_claim_at_once,
 );
 
 async fn store_with_study(backend: Backend, runs: i64) -> Option<(Fresh, i64, i64)> {
@@ -342,4 +343,17 @@ fn a_test_database_url_keeps_the_server_and_options() {
     assert_eq!(with_database("postgres://u@h:5432/postgres", "x"), "postgres://u@h:5432/x");
     assert_eq!(with_database("postgres://u@h/postgres?sslmode=disable", "x"), "postgres://u@h/x?sslmode=disable");
     assert_eq!(with_database("postgres://u@h:5432", "x"), "postgres://u@h:5432/x");
+}
+
+async fn a_restarted_worker_takes_back_its_own_claim_at_once(backend: Backend) {
+    let Some((store, trial, id)) = store_with_study(backend, 1).await else { return };
+    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    let younger = add_study(&*store, trial, 1).await;
+    // w1 died and came back under its id: its own study first, before the queued one.
+    let job = store.claim_job("w1", 2_000, 60_000).await.unwrap().unwrap();
+    assert_eq!((job.study_id, job.claims), (id, 2));
+    assert_eq!(store.claim_job("w2", 2_000, 60_000).await.unwrap().unwrap().study_id, younger);
+    // Others take it only after the renewed lease.
+    assert!(store.claim_job("w3", 61_999, 60_000).await.unwrap().is_none());
+    assert_eq!(store.claim_job("w3", 62_000, 60_000).await.unwrap().unwrap().study_id, id);
 }

@@ -372,7 +372,9 @@ pub trait Store: Send + Sync + 'static {
     /// its fenced writes change nothing after this.
     async fn delete_study(&self, id: i64) -> StoreResult<bool>;
 
-    /// Claim the oldest queued job, or one whose lease expired, for `lease_ms`.
+    /// Claim, for `lease_ms`, a job `worker` still holds (its own claim from before a
+    /// restart: taken back at once, not after the lease), else the oldest queued job or one
+    /// whose lease expired. A worker id must be used by one process at a time.
     async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>>;
     async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat>;
     /// A GA run starts or resumes (`resumed_from` = the generation of its saved state).

@@ -428,10 +428,12 @@ impl Store for PgStore {
     async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>> {
         let mut tx = self.pool.begin().await?;
         let study_id: Option<i64> = sqlx::query_scalar(
-            "SELECT study_id FROM jobs WHERE lease_expires_at <= $1 ORDER BY enqueued_at, study_id \
+            "SELECT study_id FROM jobs WHERE lease_expires_at <= $1 OR lease_owner = $2 \
+             ORDER BY CASE WHEN lease_owner = $2 THEN 0 ELSE 1 END, enqueued_at, study_id \
              LIMIT 1 FOR UPDATE SKIP LOCKED",
         )
         .bind(now_ms)
+        .bind(worker)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(study_id) = study_id else {

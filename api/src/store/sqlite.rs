@@ -468,9 +468,12 @@ impl Store for SqliteStore {
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
         let row = sqlx::query(
             "SELECT j.study_id, s.config FROM jobs j JOIN studies s ON s.id = j.study_id \
-             WHERE j.lease_expires_at <= ? ORDER BY j.enqueued_at, j.study_id LIMIT 1",
+             WHERE j.lease_expires_at <= ? OR j.lease_owner = ? \
+             ORDER BY CASE WHEN j.lease_owner = ? THEN 0 ELSE 1 END, j.enqueued_at, j.study_id LIMIT 1",
         )
         .bind(now_ms)
+        .bind(worker)
+        .bind(worker)
         .fetch_optional(&mut *tx)
         .await?;
         let Some(row) = row else {
