@@ -43,7 +43,12 @@ impl TestDatabase {
         if let Err(why) = psql(&server, "SELECT 1") {
             let required = std::env::var("KFTUNE_REQUIRE_POSTGRES").is_ok_and(|v| v == "1");
             assert!(!required, "PostgreSQL at {server} is required (KFTUNE_REQUIRE_POSTGRES=1) but: {why}");
-            eprintln!("SKIPPED scale_out: no PostgreSQL at {server} ({why}); KFTUNE_REQUIRE_POSTGRES=1 fails instead");
+            // Straight to stderr, past the test harness's capture, so that a passing run shows it.
+            use std::io::Write;
+            let _ = writeln!(
+                std::io::stderr(),
+                "SKIPPED scale_out: no PostgreSQL at {server} ({why}); KFTUNE_REQUIRE_POSTGRES=1 fails instead"
+            );
             return None;
         }
         let name = format!("kftune_scale_out_{}", std::process::id());

@@ -27,7 +27,7 @@
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -152,6 +152,9 @@ pub fn retry_delay(retries: i64) -> Duration {
 /// their saves share the next flush (see [`GenerationWriter`]). Results do not depend on it.
 pub const GA_THREADS_PER_WORKER: usize = 4;
 
+/// Numbers the runners of this process, for their default ids.
+static RUNNER_SEQ: AtomicU64 = AtomicU64::new(0);
+
 /// The worker of one process.
 pub struct JobRunner {
     store: Arc<dyn Store>,
@@ -179,7 +182,14 @@ impl JobRunner {
             events,
             pool: Arc::new(pool),
             threads: threads.max(1),
-            worker_id: format!("worker-{}-{}", std::process::id(), now_ms()),
+            // Unique per runner, also for two runners one process starts in the same
+            // millisecond: a runner takes back claims held under its own id at once.
+            worker_id: format!(
+                "worker-{}-{}-{}",
+                std::process::id(),
+                now_ms(),
+                RUNNER_SEQ.fetch_add(1, Ordering::Relaxed)
+            ),
             timing,
             wake: Notify::new(),
             running: Mutex::new(HashMap::new()),

@@ -60,7 +60,10 @@ impl PgTestDb {
 
 fn unreachable_server(test: &str, server: &str, why: &str) -> Option<PgTestDb> {
     assert!(!required(), "{test}: PostgreSQL at {server} is required (KFTUNE_REQUIRE_POSTGRES=1) but: {why}");
-    eprintln!(
+    // Straight to stderr, past the test harness's capture, so that a passing run shows it.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
         "SKIPPED the PostgreSQL part of {test}: no server at {server} ({why}); \
          set KFTUNE_POSTGRES_URL, or KFTUNE_REQUIRE_POSTGRES=1 to fail instead"
     );
