@@ -270,6 +270,8 @@ async fn a_token_is_required_off_loopback_and_checked_on_every_request_but_healt
     if let Ok(r) = r {
         assert_eq!(r.status().as_u16(), 401);
     }
+    // A new client: the pooled connection of the refused upload may be closed under it.
+    let client = reqwest::Client::new();
     let r = client.get(format!("{base}/api/trials")).bearer_auth("s3cret-token").send().await.unwrap();
     assert_eq!(r.status().as_u16(), 200);
     assert_eq!(r.json::<Value>().await.unwrap(), json!([]));

@@ -1,6 +1,7 @@
 //! Every example manifest in docs/trial-format.md imports: the test reads the document,
 //! writes data files that honour each manifest (with the faults it says it accepts) and
-//! imports them; the imported angles and rates are the closed form the files were made from.
+//! imports them; the imported angles and rates are the closed form the files were made from,
+//! and each imported example tunes with the default filters and finite validation scores.
 
 #[path = "common/export.rs"]
 mod export;
@@ -8,6 +9,9 @@ mod export;
 use std::path::Path;
 
 use export::{Faults, theta, theta_rate, write_export};
+use optimizer::ga::Cancellation;
+use optimizer::protocol::Protocol;
+use optimizer::study::{Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
 /// `(name, manifest)` of every `<!-- example: NAME -->` followed by a ```toml block.
@@ -87,6 +91,39 @@ fn every_documented_example_imports_and_gives_back_the_closed_form() {
                 let want = j.sign * (theta(j.proximal, t) - theta(j.distal, t)) + j.offset_deg;
                 assert!((j.angle_deg[k] - want).abs() < 1e-3, "{name} {} t={t}", j.name);
             }
+        }
+    }
+}
+
+#[test]
+fn every_documented_example_tunes_with_the_default_filters() {
+    for (name, manifest) in documented_examples() {
+        let tmp = tempfile::tempdir().unwrap();
+        let m: optimizer::trial::Manifest = toml::from_str(&manifest).unwrap();
+        write_export(tmp.path(), &manifest, DURATION_S, &Faults::accepted_by(&m));
+        let trial = import_dir(tmp.path(), &ImportOptions::default())
+            .unwrap_or_else(|e| panic!("example {name}: {:#?}", e.problems));
+        let mut config = StudyConfig {
+            protocol: Protocol { trim_s: 2.0, start_count: 2, ..Protocol::default() },
+            ..StudyConfig::default()
+        };
+        config.ga.population = 8;
+        config.ga.generations = 2;
+        let study = Study::new(vec![trial], config).unwrap_or_else(|e| panic!("example {name}: {e}"));
+        let result =
+            study.run_all(&|_| {}, &Cancellation::new()).unwrap_or_else(|_| panic!("example {name}: cancelled"));
+        assert!(!result.evaluations.is_empty(), "{name}: no validations");
+        for e in &result.evaluations {
+            assert!(
+                e.rmse_deg.is_finite() && e.rmse_deg >= 0.0,
+                "{name}: {} {} rmse {}",
+                e.filter,
+                e.segment,
+                e.rmse_deg
+            );
+        }
+        if m.joints.is_none() {
+            assert!(result.evaluations.iter().all(|e| e.filter != optimizer::filters::FilterKind::Markovian), "{name}");
         }
     }
 }
