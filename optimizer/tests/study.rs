@@ -2,8 +2,6 @@
 //! interrupted and resumed, then assembled) gives exactly what `run_all` gives; several trials
 //! make trials the ANOVA's subjects; configuration problems name their field.
 
-use std::path::Path;
-
 use optimizer::filters::FilterKind;
 use optimizer::ga::{Cancellation, Control, GaConfig, GaState, NoObserver};
 use optimizer::simulate::{SimulationConfig, simulate};
@@ -11,20 +9,10 @@ use optimizer::study::{Initialisation, Study, StudyConfig, StudyError};
 use optimizer::trial::Trial;
 use optimizer::trial::import::{ImportOptions, import_dir};
 
-fn bundled() -> Trial {
-    import_dir(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"), &ImportOptions::default())
-        .unwrap()
-}
+#[path = "common/studies.rs"]
+mod studies;
 
-fn small(filters: &[FilterKind], calibrations: &[&str]) -> StudyConfig {
-    StudyConfig {
-        filters: filters.to_vec(),
-        calibrations: calibrations.iter().map(|s| s.to_string()).collect(),
-        ga: GaConfig { population: 12, generations: 4, ..GaConfig::default() },
-        seed: 3,
-        ..StudyConfig::default()
-    }
-}
+use studies::{bundled, small};
 
 #[test]
 fn job_path_with_interruptions_equals_run_all() {

@@ -4,29 +4,15 @@
 //! same numbers at any thread count and resumes exactly; the verdict's intervals hold their
 //! means and say which differences are resolved.
 
-use std::path::Path;
-
 use optimizer::filters::{FilterKind, evaluate};
-use optimizer::ga::{Cancellation, Control, FilterProblem, GaConfig, GaState, GeneticAlgorithm, NoObserver};
+use optimizer::ga::{Cancellation, Control, FilterProblem, GaState, GeneticAlgorithm, NoObserver};
 use optimizer::numeric::SeededRng;
 use optimizer::study::{Objective, Study, StudyConfig, StudyOverrides};
-use optimizer::trial::Trial;
-use optimizer::trial::import::{ImportOptions, import_dir};
 
-fn bundled() -> Trial {
-    import_dir(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"), &ImportOptions::default())
-        .unwrap()
-}
+#[path = "common/studies.rs"]
+mod studies;
 
-fn small(filters: &[FilterKind], calibrations: &[&str]) -> StudyConfig {
-    StudyConfig {
-        filters: filters.to_vec(),
-        calibrations: calibrations.iter().map(|s| s.to_string()).collect(),
-        ga: GaConfig { population: 12, generations: 4, ..GaConfig::default() },
-        seed: 3,
-        ..StudyConfig::default()
-    }
-}
+use studies::{bundled, small};
 
 #[test]
 fn window_objective_with_one_restart_is_the_single_ga_run_per_window_of_the_paper() {
