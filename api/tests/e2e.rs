@@ -331,6 +331,16 @@ async fn cancel_stops_a_running_study_and_a_queued_one() {
     assert_eq!(body["error"]["code"], "conflict");
     let (_, queued_study) = app.get_json(&format!("/api/studies/{queued}/runs")).await;
     assert!(queued_study.as_array().unwrap().iter().all(|r| r["attempts"] == 0));
+    // What the cancelled study finished: each done run's best cost and its history.
+    let (status, runs) = app.get_json(&format!("/api/studies/{running}/runs?history=true")).await;
+    assert_eq!(status, 200, "{runs}");
+    let done: Vec<&Value> = runs.as_array().unwrap().iter().filter(|r| r["status"] == "done").collect();
+    assert_eq!(done.len() as i64, study["progress"]["ga_runs_done"].as_i64().unwrap());
+    for run in &done {
+        let history = run["history"].as_array().unwrap();
+        assert_eq!(history.len(), 201, "a done run has generations 0..=200: {}", history.len());
+        assert_eq!(run["best_cost"], history.last().unwrap()["best_cost"]);
+    }
     app.shutdown().await;
 }
 
@@ -449,5 +459,76 @@ async fn the_openapi_document_lists_every_endpoint() {
     for name in ["StudyResult", "ParameterSet", "ResultRow", "EvaluationRecord", "Problem", "ErrorBody"] {
         assert!(schemas.contains_key(name), "{name}");
     }
+    app.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_study_has_a_name_and_notes_and_its_runs_their_costs() {
+    let app = spawn_app().await;
+    let trial = app.submit_bundled().await;
+    let (mut body, _) = small_study(trial, 4);
+    body["name"] = json!("  bundled walk, seed 4 ");
+    body["notes"] = json!("first try\nwith two calibrations");
+    let id = app.start_study(&body).await;
+    let (_, study) = app.get_json(&format!("/api/studies/{id}")).await;
+    assert_eq!(study["name"], "bundled walk, seed 4", "trimmed");
+    assert_eq!(study["notes"], "first try\nwith two calibrations");
+
+    // Too long, or a line break in a name: refused, naming the field; nothing stored.
+    let mut bad = body.clone();
+    bad["name"] = json!("x".repeat(201));
+    let (status, refused) = app.post_json("/api/studies", &bad).await;
+    assert_eq!(status, 422, "{refused}");
+    assert_eq!(refused["error"]["problems"][0]["field"], "name", "{refused}");
+    let (_, listed) = app.get_json("/api/studies").await;
+    assert_eq!(listed.as_array().unwrap().len(), 1);
+
+    let patch = |body: Value| {
+        let client = app.client.clone();
+        let url = app.url(&format!("/api/studies/{id}"));
+        async move {
+            let r = client.patch(url).json(&body).send().await.unwrap();
+            let status = r.status().as_u16();
+            (status, r.json::<Value>().await.unwrap())
+        }
+    };
+    let (status, renamed) = patch(json!({"name": "renamed"})).await;
+    assert_eq!(status, 200, "{renamed}");
+    assert_eq!(
+        (renamed["name"].as_str(), renamed["notes"].as_str()),
+        (Some("renamed"), Some("first try\nwith two calibrations"))
+    );
+    let (status, cleared) = patch(json!({"notes": ""})).await;
+    assert_eq!(status, 200, "{cleared}");
+    assert!(cleared["notes"].is_null() && cleared["name"] == "renamed", "{cleared}");
+    let (status, refused) = patch(json!({"name": "two\nlines"})).await;
+    assert_eq!((status, refused["error"]["problems"][0]["field"].as_str()), (422, Some("name")), "{refused}");
+    let (status, refused) = patch(json!({"title": "x"})).await;
+    assert_eq!(status, 422, "an unknown field is refused: {refused}");
+    let r = app.client.patch(app.url("/api/studies/999")).json(&json!({"name": "x"})).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 404);
+
+    // Once completed, every run's history is the one the result's convergence part has.
+    assert_eq!(app.wait_finished(id).await, "completed");
+    let (_, runs) = app.get_json(&format!("/api/studies/{id}/runs?history=true")).await;
+    let (_, convergence) = app.get_json(&format!("/api/studies/{id}/convergence")).await;
+    let convergence = convergence["convergence"].as_array().unwrap();
+    let runs = runs.as_array().unwrap();
+    assert_eq!(runs.len(), convergence.len());
+    for run in runs {
+        let same = convergence
+            .iter()
+            .find(|c| {
+                c["filter"] == run["filter"]
+                    && c["calibration"] == run["calibration"]
+                    && c["start"] == run["start_point"]
+            })
+            .unwrap_or_else(|| panic!("no convergence record for {run}"));
+        assert_eq!(run["history"], same["history"], "run {}", run["run_index"]);
+    }
+    let (_, plain) = app.get_json(&format!("/api/studies/{id}/runs")).await;
+    assert!(plain[0].get("history").is_none(), "history only when asked: {}", plain[0]);
+    let (status, _) = app.get_json(&format!("/api/studies/{id}/runs?history=maybe")).await;
+    assert_eq!(status, 400);
     app.shutdown().await;
 }

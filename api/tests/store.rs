@@ -71,6 +71,7 @@ on_both_backends!(
     two_claims_at_once_take_different_jobs,
     json_documents_come_back_byte_for_byte,
     a_restarted_worker_takes_back_its_own_claim_at_once,
+    a_study_keeps_its_name_and_notes,
 );
 
 async fn store_with_study(backend: Backend, runs: i64) -> Option<(Fresh, i64, i64)> {
@@ -99,7 +100,13 @@ async fn add_study(store: &dyn Store, trial: i64, runs: i64) -> i64 {
         })
         .collect();
     let CreateStudyOutcome::Created(study) = store
-        .create_study(NewStudy { config_json: "{}".into(), trial_ids: vec![trial], runs, generations_per_run: 10 })
+        .create_study(NewStudy {
+            config_json: "{}".into(),
+            text: Default::default(),
+            trial_ids: vec![trial],
+            runs,
+            generations_per_run: 10,
+        })
         .await
         .unwrap()
     else {
@@ -212,6 +219,7 @@ async fn cancel_and_delete(backend: Backend) {
     let outcome = store
         .create_study(NewStudy {
             config_json: "{}".into(),
+            text: Default::default(),
             trial_ids: vec![1, 42],
             runs: vec![],
             generations_per_run: 1,
@@ -356,4 +364,20 @@ async fn a_restarted_worker_takes_back_its_own_claim_at_once(backend: Backend) {
     // Others take it only after the renewed lease.
     assert!(store.claim_job("w3", 61_999, 60_000).await.unwrap().is_none());
     assert_eq!(store.claim_job("w3", 62_000, 60_000).await.unwrap().unwrap().study_id, id);
+}
+
+async fn a_study_keeps_its_name_and_notes(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
+    let before = store.get_study(id).await.unwrap().unwrap();
+    assert_eq!((before.name.as_deref(), before.notes.as_deref()), (None, None));
+    let text = StudyText { name: Some("walk, cold start".into()), notes: Some("two lines\nof notes".into()) };
+    let after = store.set_study_text(id, &text, 5_000).await.unwrap().unwrap();
+    assert_eq!((after.name, after.notes), (text.name.clone(), text.notes.clone()));
+    assert_eq!(after.updated_at, 5_000);
+    assert_eq!(after.state, before.state, "the text changes nothing else");
+    let listed = store.list_studies().await.unwrap();
+    assert_eq!(listed[0].name, text.name);
+    let cleared = store.set_study_text(id, &StudyText::default(), 6_000).await.unwrap().unwrap();
+    assert_eq!((cleared.name, cleared.notes), (None, None));
+    assert!(store.set_study_text(id + 1, &text, 6_000).await.unwrap().is_none());
 }

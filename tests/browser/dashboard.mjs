@@ -16,7 +16,7 @@
 // --token-base URL --token T: a service started with that token, where the page must ask for
 // the token and then show the views (event streams included) with it.
 
-import { mkdirSync } from 'node:fs';
+import { mkdirSync, readFileSync } from 'node:fs';
 import { join, resolve } from 'node:path';
 import { parseArgs } from 'node:util';
 import { chromium } from 'playwright-core';
@@ -72,7 +72,16 @@ const PLOT_TIMEOUT = 20_000; // a canvas getting painted
 const SETTLE_TIMEOUT = 8_000; // chart animations coming to rest before a screenshot
 const ROW_TIMEOUT = 20_000; // the submitted study's row appearing
 const LIVE_TIMEOUT = 60_000; // the submitted study completing
-const TOTAL_TIMEOUT = 420_000; // the whole run, a backstop
+const TOTAL_TIMEOUT = 540_000; // the whole run, a backstop
+const WIDE = 1400; // the desktop width every view is checked at
+const NARROW = 800; // the narrow width every view must also work at
+
+// The study watched live on its own page, then cancelled and deleted from it: many GA runs,
+// so that some finish long before the last.
+const WATCHED_STUDY = {
+  filters: ['local', 'matricial'], calibrations: ['cal1', 'cal2', 'cal3', 'cal4'], population: 16, generations: 120, seed: 8,
+  objective: 'window', name: 'watched from its page', notes: 'started by the browser test;\nto be cancelled',
+};
 
 // The study the form starts: long enough to be seen running.
 const LIVE_STUDY = { filters: ['local'], calibrations: ['cal1', 'cal3'], population: 16, generations: 40, seed: 5 };
@@ -225,9 +234,11 @@ async function launch() {
     executablePath: args.chromium,
     headless: !args.headed,
     args: ['--no-sandbox'],
+    // Scrollbars stay: whether a wide table shows one is part of what is checked.
+    ignoreDefaultArgs: ['--hide-scrollbars'],
     timeout: 60_000,
   });
-  const context = await browser.newContext({ viewport: { width: 1280, height: 900 }, deviceScaleFactor: 1 });
+  const context = await browser.newContext({ viewport: { width: WIDE, height: 900 }, deviceScaleFactor: 1, acceptDownloads: true });
   await context.addInitScript(pageHelpers);
   page = await context.newPage();
   page.setDefaultTimeout(VIEW_TIMEOUT);
@@ -254,6 +265,8 @@ async function launch() {
     console.log(`  !     page error: ${brief(error)}`);
   });
   page.on('load', () => loads++);
+  // Delete buttons ask first; the test says yes.
+  page.on('dialog', (dialog) => dialog.accept().catch(() => {}));
   console.log(`  browser ${browser.version()}`);
 }
 
@@ -550,6 +563,7 @@ function compareTable1(table1, cells) {
 
 async function studyParametersView() {
   await open(`/#/studies/${STUDY}/parameters`, 'study-parameters');
+  await page.locator('[data-testid="raw-parameters"] summary').first().click();
   const rows = await page.evaluate(() => {
     const table = window.__kf.one('table[data-testid="parameters"]');
     return table ? table.querySelectorAll('tbody tr').length : null;
@@ -562,7 +576,7 @@ async function tracesView() {
   await open(`/#/studies/${STUDY}/traces`, 'traces');
   const selects = await page.evaluate(() =>
     Object.fromEntries(
-      ['filter', 'calibration', 'segment', 'opt_start', 'val_start'].map((name) => {
+      ['calibration', 'segment', 'opt_start', 'val_start'].map((name) => {
         const s = window.__kf.one(`select[name="${name}"]`);
         return [name, s ? { value: s.value, options: [...s.options].map((o) => o.value) } : null];
       }),
@@ -571,6 +585,8 @@ async function tracesView() {
   for (const [name, s] of Object.entries(selects)) {
     check(s !== null && s.options.length > 0, `select[name="${name}"] with options`, s ? 'no options' : 'missing');
   }
+  const boxes = await page.evaluate(() => window.__kf.all('[data-testid="trace-choice"] input[name="filters"]').length);
+  check(boxes > 0, `a checkbox per filter to overlay (${boxes})`);
   await expectPlot('traces');
   await screenshot('traces');
 
@@ -902,6 +918,379 @@ async function liveStudy() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// The answer first, wide tables, downloads, the parameter summary, overlaid traces, the ANOVA's
+// numbers, a study watched live, cancelled and deleted from its page, and the narrow layout
+
+/** A download the click on `locator` starts: its suggested name and bytes. */
+async function downloadOf(locator, what) {
+  const [download] = await Promise.all([page.waitForEvent('download', { timeout: 15_000 }), locator.click()]);
+  const path = await download.path();
+  const failure = await download.failure();
+  if (failure) throw new Error(`${what}: the download failed: ${failure}`);
+  return { name: download.suggestedFilename(), bytes: readFileSync(path) };
+}
+
+/** Parse RFC 4180 CSV (quotes, doubled quotes, CRLF) into rows of cells. */
+function parseCsv(text) {
+  const rows = [];
+  let row = [];
+  let cell = '';
+  let quoted = false;
+  for (let i = 0; i < text.length; i++) {
+    const c = text[i];
+    if (quoted) {
+      if (c === '"' && text[i + 1] === '"') { cell += '"'; i++; } else if (c === '"') quoted = false; else cell += c;
+    } else if (c === '"') quoted = true;
+    else if (c === ',') { row.push(cell); cell = ''; } else if (c === '\n' || c === '\r') {
+      if (c === '\r' && text[i + 1] === '\n') i++;
+      row.push(cell); rows.push(row); row = []; cell = '';
+    } else cell += c;
+  }
+  if (cell !== '' || row.length) { row.push(cell); rows.push(row); }
+  return rows;
+}
+
+/** Every visible table's CSV button downloads that table: as many rows and columns as shown. */
+async function checkTableCsv(testid) {
+  const button = page.locator(`[data-testid="table-csv"][data-table="${testid}"]:visible`).first();
+  if (!check((await button.count()) === 1, `table "${testid}" has a CSV button`)) return;
+  const shown = await page.evaluate((t) => {
+    const table = window.__kf.one(`table[data-testid="${t}"]`);
+    return { rows: table.rows.length, columns: Math.max(...[...table.rows].map((r) => [...r.cells].reduce((n, c) => n + (c.colSpan || 1), 0))) };
+  }, testid);
+  const { name, bytes } = await downloadOf(button, `${testid} CSV`);
+  const rows = parseCsv(bytes.toString('utf8'));
+  check(
+    name.endsWith('.csv') && rows.length === shown.rows && rows.every((r) => r.length === shown.columns),
+    `table "${testid}" downloads as ${name}: ${rows.length} rows × ${rows[0]?.length} columns, as shown`,
+    `shown ${shown.rows} × ${shown.columns}, CSV row lengths ${show([...new Set(rows.map((r) => r.length))])}`,
+  );
+  return rows;
+}
+
+/** A plot's PNG and SVG downloads: a PNG file, and an SVG with a vector element per dataset. */
+async function checkPlotDownloads(name) {
+  const png = await downloadOf(page.locator(`[data-testid="plot-png"][data-plot-name="${name}"]:visible`).first(), `${name} PNG`);
+  const signature = png.bytes.subarray(0, 8).toString('hex');
+  check(signature === '89504e470d0a1a0a' && png.bytes.length > 2000, `plot "${name}" downloads as PNG (${png.name}, ${png.bytes.length} bytes)`, signature);
+  const svg = await downloadOf(page.locator(`[data-testid="plot-svg"][data-plot-name="${name}"]:visible`).first(), `${name} SVG`);
+  const text = svg.bytes.toString('utf8');
+  const series = JSON.parse((await page.evaluate((n) => window.__kf.one(`[data-plot="${n}"]`)?.dataset.series, name)) || '[]');
+  const groups = (text.match(/<g class="dataset"/g) || []).length;
+  const shapes = (text.match(/<(polyline|rect|circle|line) /g) || []).length;
+  check(
+    text.startsWith('<svg') && text.trim().endsWith('</svg>') && groups === series.length && shapes > groups && !/data:image/.test(text),
+    `plot "${name}" downloads as vector SVG (${svg.name}: ${groups} datasets, ${shapes} shapes, no embedded raster)`,
+    `${groups} dataset groups for ${series.length} series, ${shapes} shapes, starts ${show(text.slice(0, 60))}`,
+  );
+}
+
+/**
+ * Table `testid` at the current width: every column reachable by scrolling its box, a
+ * scrollbar that takes space (not a hidden overlay) when it overflows, and its first column
+ * fixed while scrolled.
+ */
+async function checkWideTable(testid) {
+  const r = await page.evaluate((t) => {
+    const table = window.__kf.one(`table[data-testid="${t}"]`);
+    if (!table) return null;
+    const wrap = table.closest('.table-wrap');
+    wrap.scrollIntoView({ block: 'center' });
+    const out = { scrollWidth: wrap.scrollWidth, clientWidth: wrap.clientWidth, bar: wrap.offsetHeight - wrap.clientHeight, page: document.documentElement.scrollWidth - document.documentElement.clientWidth };
+    out.overflows = wrap.scrollWidth > wrap.clientWidth + 1;
+    wrap.scrollLeft = wrap.scrollWidth;
+    const box = wrap.getBoundingClientRect();
+    const head = table.tHead.rows[table.tHead.rows.length - 1];
+    const unreachable = [...head.cells].filter((c) => {
+      c.scrollIntoView({ block: 'nearest', inline: 'nearest' });
+      const cr = c.getBoundingClientRect();
+      return cr.right > box.right + 1 || cr.left < box.left - 1;
+    }).map((c) => c.textContent.trim());
+    wrap.scrollLeft = wrap.scrollWidth;
+    const first = table.tBodies[0].rows[0].cells[0];
+    const fr = first.getBoundingClientRect();
+    const hit = document.elementFromPoint(fr.left + 4, fr.top + fr.height / 2);
+    out.unreachable = unreachable;
+    out.stickyLeft = Math.round(fr.left - box.left);
+    out.stickyOnTop = !!hit && (hit === first || first.contains(hit));
+    out.position = getComputedStyle(first).position;
+    wrap.scrollLeft = 0;
+    return out;
+  }, testid);
+  if (!check(r !== null, `table[data-testid="${testid}"]`)) return;
+  const width = page.viewportSize().width;
+  check(!r.unreachable.length, `${testid} at ${width} px: every column reachable (${r.scrollWidth} px of table in a ${r.clientWidth} px box)`, `unreachable: ${show(r.unreachable)}`);
+  if (r.overflows) {
+    check(r.bar >= 8, `${testid} at ${width} px overflows its box and shows a scrollbar (${r.bar} px tall)`, `scrollbar height ${r.bar}`);
+    check(r.position === 'sticky' && Math.abs(r.stickyLeft) <= 2 && r.stickyOnTop, `${testid} at ${width} px: the first column stays in place, on top, when scrolled right`, show(r));
+  } else {
+    ok(`${testid} at ${width} px fits its box (${r.scrollWidth} ≤ ${r.clientWidth} px): nothing to scroll`);
+  }
+  check(r.page <= 1, `${testid} at ${width} px: the page itself does not scroll sideways`, `page overflow ${r.page} px`);
+}
+
+async function headlineView() {
+  const result = await api(`/api/studies/${STUDY}/result`);
+  await open(`/#/studies/${STUDY}/table1`, 'table1');
+  const found = await page.evaluate(() => {
+    const el = window.__kf.one('[data-testid="headline"]');
+    if (!el) return null;
+    const top = (sel) => window.__kf.one(sel)?.getBoundingClientRect().top ?? null;
+    return {
+      data: { ...el.dataset },
+      text: el.textContent,
+      top: el.getBoundingClientRect().top,
+      config: top('dl.kv'),
+      tabs: top('nav.tabs'),
+      table: top('table[data-testid="table1"]'),
+      items: [...el.querySelectorAll('li[data-kind]')].map((li) => ({ ...li.dataset })),
+    };
+  });
+  if (!check(found !== null, '[data-testid="headline"] on the study page')) return;
+  check(found.top < found.config && found.top < found.tabs && found.top < found.table, 'the headline comes before the configuration, the tabs and Table 1', show(found));
+  const v = result.verdict;
+  if (!v || !v.rows?.length) {
+    check(found.data.source === 'table1', 'without a verdict, the headline says it is from Table 1', show(found.data));
+    return;
+  }
+  const best = v.rows.reduce((a, b) => (b.validation_rmse_deg < a.validation_rmse_deg ? b : a));
+  check(
+    found.data.bestFilter === best.filter && found.data.bestCalibration === best.calibration && Number(found.data.value) === best.validation_rmse_deg,
+    `headline: best ${best.filter} × ${best.calibration}, ${best.validation_rmse_deg.toFixed(3)}° (the verdict's lowest validation mean)`,
+    show(found.data),
+  );
+  check(
+    Number(found.data.ciLow) === best.ci_low_deg && Number(found.data.ciHigh) === best.ci_high_deg && found.text.includes(`${best.ci_low_deg.toFixed(2)}–${best.ci_high_deg.toFixed(2)}`),
+    `headline: its ${Math.round(v.confidence * 100)}% CI ${best.ci_low_deg.toFixed(2)}–${best.ci_high_deg.toFixed(2)}° shown`,
+    show(found.text),
+  );
+  // The deciding differences: every one the verdict has, each marked as the verdict marks it.
+  const wanted = v.differences.filter((d) => (d.kind === 'filter' && d.within === best.calibration && [d.a, d.b].includes(best.filter))
+    || (d.kind === 'calibration' && d.within === best.filter && [d.a, d.b].includes(best.calibration)));
+  const wrong = wanted.filter((d) => {
+    const other = d.kind === 'filter' ? (d.a === best.filter ? d.b : d.a) : (d.a === best.calibration ? d.b : d.a);
+    const item = found.items.find((i) => i.kind === d.kind && i.other === other);
+    const sign = (d.kind === 'filter' ? d.a === best.filter : d.a === best.calibration) ? 1 : -1;
+    return !item || item.resolved !== String(d.resolved) || Math.abs(Number(item.difference) - sign * d.difference_deg) > 1e-12;
+  });
+  check(
+    wanted.length > 0 && !wrong.length && found.items.length === wanted.length,
+    `headline: the ${wanted.length} differences that decide it, ${wanted.filter((d) => d.resolved).length} resolved, as the verdict says`,
+    `${wrong.length} wrong of ${wanted.length}; items ${show(found.items)}`,
+  );
+  await screenshot('headline', { fullPage: false });
+}
+
+async function wideTablesView() {
+  await open(`/#/studies/${STUDY}/table1`, 'table1');
+  await checkWideTable('table1');
+  await checkTableCsv('table1');
+  await open(`/#/studies/${STUDY}/verdict`, 'verdict');
+  await checkTableCsv('verdict');
+  await checkTableCsv('verdict-differences');
+}
+
+async function parameterSummaryView() {
+  const sets = await api(`/api/parameters?study=${STUDY}`);
+  await open(`/#/studies/${STUDY}/parameters`, 'study-parameters');
+  // An independent summary from the API's rows: the median of σ²g per filter × calibration × segment.
+  const segmentsOf = new Map((await api('/api/trials')).map((t) => [t.id, t.summary.segments]));
+  const groups = new Map();
+  for (const set of sets) {
+    (set.values.segments || []).forEach((seg, i) => {
+      const key = `${set.filter}|${set.calibration}|${segmentsOf.get(set.trial_id)[i]}`;
+      if (!groups.has(key)) groups.set(key, []);
+      if (typeof seg.sigma2_g === 'number') groups.get(key).push(seg.sigma2_g);
+    });
+  }
+  const shown = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="parameter-summary"]');
+    if (!table) return null;
+    return [...table.tBodies[0].rows].map((tr) => ({ ...tr.dataset, sigma2_g: tr.querySelector('td[data-key="sigma2_g"]')?.dataset.median ?? null }));
+  });
+  if (!check(shown !== null, 'table[data-testid="parameter-summary"]')) return;
+  check(shown.length === groups.size, `the summary has one row per filter × calibration × segment (${groups.size})`, `${shown.length} rows`);
+  const bad = shown.filter((r) => {
+    const values = [...(groups.get(`${r.filter}|${r.calibration}|${r.segment}`) || [])].sort((a, b) => a - b);
+    const n = values.length;
+    const median = n % 2 ? values[(n - 1) / 2] : (values[n / 2 - 1] + values[n / 2]) / 2;
+    return r.sigma2_g === null || Math.abs(Number(r.sigma2_g) - median) > 1e-12 * Math.abs(median);
+  });
+  check(!bad.length, 'every σ²g median in the summary is the median of the API\'s values', show(bad.slice(0, 3)));
+  const scales = await page.evaluate(() => Object.fromEntries(window.__kf.all('[data-plot^="parameter-"]').map((p) => [p.dataset.plot, p.dataset.scale])));
+  check(scales['parameter-sigma2_g'] === 'logarithmic' && scales['parameter-tau_g'] === 'logarithmic', 'σ²g and τg are plotted on a log axis', show(scales));
+  await expectPlot('parameter-sigma2_g');
+  await checkTableCsv('parameter-summary');
+  // The raw rows, behind the summary, number the starts as the API does (from 0).
+  await page.locator('[data-testid="raw-parameters"] summary').first().click();
+  const starts = await page.evaluate(() => {
+    const table = window.__kf.one('table[data-testid="parameters"]');
+    if (!table) return null;
+    const col = [...table.tHead.rows[0].cells].findIndex((c) => /^Start/.test(c.textContent));
+    return [...new Set([...table.tBodies[0].rows].map((tr) => Number(tr.cells[col].textContent)))].sort((a, b) => a - b);
+  });
+  const apiStarts = [...new Set(sets.map((s) => s.start))].sort((a, b) => a - b);
+  check(JSON.stringify(starts) === JSON.stringify(apiStarts), `raw rows number the starts as the API does (${show(apiStarts)})`, show(starts));
+}
+
+async function overlaidTracesView() {
+  const record = await api(`/api/studies/${STUDY}`);
+  const filters = record.config.filters;
+  const trial = (await api('/api/trials')).find((t) => t.id === record.trial_ids[0]);
+  const calibration = record.config.calibrations[0];
+  const segment = trial.summary.segments[0];
+  await open(`/#/studies/${STUDY}/traces?filters=${filters.join('&filters=')}&calibration=${calibration}&segment=${segment}&opt_start=1&val_start=2`, 'traces');
+  await expectPlot('traces');
+  await expectPlot('traces-error');
+  const series = await page.evaluate(() => ({
+    traces: JSON.parse(window.__kf.one('[data-plot="traces"]').dataset.series),
+    error: JSON.parse(window.__kf.one('[data-plot="traces-error"]').dataset.series),
+    scores: [...document.querySelectorAll('[data-testid="trace-scores"] li')].map((li) => ({ ...li.dataset })),
+  }));
+  const estimates = series.traces.filter((l) => l.startsWith('estimate'));
+  check(estimates.length === filters.length && series.error.length === filters.length, `${filters.length} filters overlaid, each with its error`, show(series));
+  for (const filter of filters) {
+    const t = await api(`/api/studies/${STUDY}/traces?filter=${filter}&calibration=${calibration}&segment=${segment}&opt_start=1&val_start=2`);
+    const score = series.scores.find((s) => s.filter === filter);
+    check(score && Number(score.rmse) === t.segments[0].rmse_deg, `${filter}: the RMSE shown is the API's (${t.segments[0].rmse_deg.toFixed(3)}°)`, show(score));
+  }
+  await screenshot('traces');
+  await checkPlotDownloads('traces-error');
+}
+
+async function anovaNumbersView() {
+  const { statistics } = await api(`/api/studies/${STUDY}/statistics`);
+  await open(`/#/studies/${STUDY}/anova`, 'anova');
+  const found = await page.evaluate(() => ({
+    text: document.getElementById('view').innerText,
+    cells: [...document.querySelectorAll('td[data-stat]')].map((td) => ({ stat: td.dataset.stat, value: Number(td.dataset.value), text: td.textContent.trim() })),
+    overflow: document.documentElement.scrollWidth - document.documentElement.clientWidth,
+  }));
+  check(!found.text.includes('`'), 'no raw backticks in the ANOVA page', show(found.text.slice(Math.max(0, found.text.indexOf('`') - 60), found.text.indexOf('`') + 60)));
+  // A p or W that is not 0 never reads as 0 and its shown value is within rounding of the API's.
+  const bad = found.cells.filter((c) => {
+    const shown = Number(c.text);
+    if (!Number.isFinite(c.value)) return false;
+    if (c.value === 0) return shown !== 0;
+    return !(shown !== 0 && Math.abs(shown - c.value) <= Math.max(0.0005, 0.01 * Math.abs(c.value)));
+  });
+  const small = found.cells.filter((c) => c.value > 0 && c.value < 1e-3);
+  check(found.cells.length > 0 && !bad.length, `${found.cells.length} p and W values shown faithfully (${small.length} below 0.001, in scientific notation: ${show(small.slice(0, 3).map((c) => c.text))})`, show(bad.slice(0, 4)));
+  check(found.overflow <= 1, 'the ANOVA page does not overflow sideways', `${found.overflow} px`);
+  const w = statistics.anova?.effects?.find((e) => e.mauchly?.applicable)?.mauchly.w;
+  if (w !== undefined) note(`Mauchly's W of the first applicable effect: ${w}`);
+  await checkTableCsv('anova');
+}
+
+async function plotDownloadsView() {
+  await open(`/#/studies/${STUDY}/convergence`, 'convergence');
+  await expectPlot('convergence');
+  await checkPlotDownloads('convergence');
+  await open(`/#/studies/${STUDY}/intervals`, 'intervals');
+  await expectPlot('rmse-filter-calibration');
+  await checkPlotDownloads('rmse-filter-calibration');
+}
+
+async function watchedStudyView() {
+  const created = await fetch(`${BASE}/api/studies`, {
+    method: 'POST',
+    headers: { 'Content-Type': 'application/json' },
+    body: JSON.stringify({ trials: [Number(TRIAL)], ...WATCHED_STUDY }),
+  });
+  const body = await created.json();
+  if (!check(created.status === 202, 'a long study starts (by API)', show(body))) return;
+  const id = body.id;
+  await open(`/#/studies/${id}`, 'table1');
+  const title = await page.evaluate(() => window.__kf.one('h1')?.textContent ?? '');
+  check(title.includes(WATCHED_STUDY.name), 'the study page is titled with its name', show(title));
+  const notes = await page.evaluate(() => window.__kf.one('[data-testid="study-notes"]')?.textContent ?? '');
+  check(notes === WATCHED_STUDY.notes, 'and shows its notes, line break kept', show(notes));
+
+  // Its convergence arrives live: the recorded generations grow without a reload.
+  const loadsBefore = loads;
+  const points = () => page.evaluate(() => Number(document.querySelector('[data-testid="live-summary"]')?.dataset.points ?? -1));
+  const first = await points();
+  try {
+    await page.waitForFunction((n) => Number(document.querySelector('[data-testid="live-summary"]')?.dataset.points ?? -1) > n && window.__kf.plotReady('live-convergence'), first, { timeout: LIVE_TIMEOUT, polling: 100 });
+    const later = await points();
+    ok(`live convergence: ${first} → ${later} generations recorded while running`);
+  } catch {
+    fail(`live convergence: the recorded generations stayed at ${first} (API: ${show((await api(`/api/studies/${id}`)).progress)})`);
+  }
+  await screenshot('study-running', { fullPage: false });
+  // Wait for some runs to finish, then cancel from the page.
+  try {
+    await page.waitForFunction(() => Number(document.querySelector('[data-testid="live-summary"]')?.dataset.done ?? 0) >= 1, null, { timeout: LIVE_TIMEOUT, polling: 100 });
+  } catch {
+    fail('no GA run of the watched study finished within the wait');
+  }
+  const state = (await api(`/api/studies/${id}`)).state;
+  if (!check(state === 'running', `the watched study is still running before the cancel`, state)) return;
+  await page.locator('[data-testid="cancel-study"]:visible').first().click();
+  await page.waitForFunction(() => window.__kf.one('[data-testid="state"]')?.textContent === 'cancelled', null, { timeout: LIVE_TIMEOUT, polling: 100 });
+  ok('cancelled from its page; the badge says so without a reload');
+  check(loads === loadsBefore, 'no page reload while watching', `${loads - loadsBefore} loads`);
+
+  // Partial results: exactly the runs the API says are done, with their costs.
+  await open('/#/studies', 'studies');
+  await open(`/#/studies/${id}`, 'table1');
+  const runs = await api(`/api/studies/${id}/runs?history=true`);
+  const done = runs.filter((r) => r.status === 'done');
+  const rows = await page.evaluate(() => [...(window.__kf.one('table[data-testid="partial-runs"]')?.tBodies[0].rows ?? [])].filter((tr) => tr.dataset.runIndex).map((tr) => ({ run: Number(tr.dataset.runIndex), cost: Number(tr.querySelector('td[data-value]').dataset.value) })));
+  const mismatched = done.filter((r) => !rows.some((row) => row.run === r.run_index && row.cost === r.best_cost));
+  check(done.length > 0 && rows.length === done.length && !mismatched.length, `the cancelled study shows its ${done.length} finished runs with their best training cost`, `${rows.length} rows, ${mismatched.length} mismatched`);
+  await expectPlot('live-convergence');
+  await checkTableCsv('partial-runs');
+  await screenshot('study-cancelled', { fullPage: false });
+
+  // Rename it and change its notes from the page.
+  await page.locator('[data-testid="edit-study-open"]:visible').first().click();
+  const form = page.locator('form[data-testid="edit-study"]');
+  await form.locator('input[name="name"]').fill('renamed in the browser');
+  await form.locator('textarea[name="notes"]').fill('');
+  await form.locator('button[type="submit"]').click();
+  await page.waitForFunction(() => document.body.dataset.ready === 'true' && window.__kf.one('h1')?.textContent.includes('renamed in the browser'), null, { timeout: VIEW_TIMEOUT, polling: 100 });
+  const renamed = await api(`/api/studies/${id}`);
+  check(renamed.name === 'renamed in the browser' && renamed.notes === null, 'the edit form renamed it and cleared its notes (PATCH)', show({ name: renamed.name, notes: renamed.notes }));
+
+  // Delete it from its page: back to the list, and gone from the API.
+  await page.locator('[data-testid="delete-study"]:visible').first().click();
+  await page.waitForFunction(() => document.body.dataset.view === 'studies' && document.body.dataset.ready === 'true', null, { timeout: VIEW_TIMEOUT, polling: 100 });
+  const gone = await fetch(`${BASE}/api/studies/${id}`);
+  check(gone.status === 404, 'deleted from its page: the API no longer has it, the page shows the list', String(gone.status));
+}
+
+/** Every view at 800 px: nothing wider than the window, wide tables reachable, plots drawn. */
+async function narrowView() {
+  await page.setViewportSize({ width: NARROW, height: 1000 });
+  const routes = [
+    ['/#/trials', 'trials'], ['/#/studies', 'studies'], [`/#/studies/${STUDY}/table1`, 'table1'], [`/#/studies/${STUDY}/verdict`, 'verdict'],
+    [`/#/studies/${STUDY}/parameters`, 'study-parameters'], [`/#/studies/${STUDY}/traces`, 'traces'], [`/#/studies/${STUDY}/intervals`, 'intervals'],
+    [`/#/studies/${STUDY}/convergence`, 'convergence'], [`/#/studies/${STUDY}/anova`, 'anova'], ['/#/parameters', 'parameters'],
+  ];
+  for (const [route, name] of routes) {
+    await open(route, name);
+    const r = await page.evaluate(() => {
+      const d = document.documentElement;
+      const wide = [...document.querySelectorAll('#view *')].filter((el) => {
+        if (el.closest('.table-wrap') && !el.classList.contains('table-wrap')) return false;
+        const rect = el.getBoundingClientRect();
+        return rect.width > 0 && rect.right > d.clientWidth + 1;
+      }).slice(0, 3).map((el) => `${el.tagName.toLowerCase()}.${el.className}`);
+      return { overflow: d.scrollWidth - d.clientWidth, wide };
+    });
+    check(r.overflow <= 1 && !r.wide.length, `${name} at ${NARROW} px: nothing wider than the window`, `page overflow ${r.overflow} px; too wide: ${show(r.wide)}`);
+  }
+  await open(`/#/studies/${STUDY}/table1`, 'table1');
+  await checkWideTable('table1');
+  await screenshot('table1-800', { fullPage: false });
+  await open(`/#/studies/${STUDY}/traces`, 'traces');
+  await expectPlot('traces');
+  await screenshot('traces-800', { fullPage: false });
+  await page.setViewportSize({ width: WIDE, height: 900 });
+}
+
+// ---------------------------------------------------------------------------------------------
 // Small things
 
 async function uploadView() {
@@ -1031,6 +1420,14 @@ try {
   await view('convergence', convergenceView);
   await view('anova', anovaView);
   await view('parameters', parametersView);
+  await view('headline', headlineView);
+  await view('wide-tables', wideTablesView, 'table1');
+  await view('parameter-summary', parameterSummaryView, 'study-parameters');
+  await view('overlaid-traces', overlaidTracesView, 'traces');
+  await view('anova-numbers', anovaNumbersView, 'anova');
+  await view('plot-downloads', plotDownloadsView, 'convergence');
+  await view('watched-study', watchedStudyView, 'study-running');
+  await view('narrow', narrowView, 'table1-800');
   await view('live-study', liveStudy, 'studies-running');
   await view('upload', uploadView, 'trials-upload');
   await view('token', tokenView, 'token');

@@ -42,10 +42,18 @@ export async function get(path, { signal } = {}) {
   return parse(await fetch(path, { headers: headers(), signal }));
 }
 
-export async function post(path, json, { signal } = {}) {
-  const init = { method: "POST", headers: headers({ "Content-Type": "application/json" }), signal };
+async function sendJson(method, path, json, signal) {
+  const init = { method, headers: headers({ "Content-Type": "application/json" }), signal };
   if (json !== undefined) init.body = JSON.stringify(json);
   return parse(await fetch(path, init));
+}
+
+export async function post(path, json, { signal } = {}) {
+  return sendJson("POST", path, json, signal);
+}
+
+export async function patch(path, json, { signal } = {}) {
+  return sendJson("PATCH", path, json, signal);
 }
 
 export async function del(path, { signal } = {}) {

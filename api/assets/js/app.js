@@ -18,7 +18,7 @@ const routes = [
   { pattern: /^\/parameters$/, view: "parameters", nav: "parameters", render: parameters.renderAll },
   { pattern: /^\/calibrations$/, view: "calibrations", nav: "calibrations", render: calibrations.render },
   {
-    pattern: /^\/studies\/(\d+)(?:\/(table1|parameters|traces|intervals|convergence|anova))?$/,
+    pattern: /^\/studies\/(\d+)(?:\/(table1|verdict|parameters|traces|intervals|convergence|anova))?$/,
     view: (m) => study.viewName(m[2] || "table1"),
     nav: "studies",
     render: (root, m, ctx) => study.render(root, Number(m[1]), m[2] || "table1", ctx),
@@ -41,6 +41,7 @@ async function navigate() {
   const { path, query } = parseHash();
   const root = clear(document.getElementById("view"));
   document.body.dataset.ready = "false";
+  document.body.dataset.file = "kftune"; // the stem of downloaded plots (a study view names its study)
   const route = routes.find((r) => r.pattern.test(path));
   const controller = new AbortController();
   const ctx = { signal: controller.signal, charts: [], query, rerender: navigate };

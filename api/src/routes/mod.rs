@@ -74,7 +74,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/trials", get(trials::list).post(trials::create))
         .route("/api/trials/{id}", get(trials::get_one).delete(trials::delete))
         .route("/api/studies", get(studies::list).post(studies::create))
-        .route("/api/studies/{id}", get(studies::get_one).delete(studies::delete))
+        .route("/api/studies/{id}", get(studies::get_one).patch(studies::update).delete(studies::delete))
         .route("/api/studies/{id}/events", get(studies::events))
         .route("/api/studies/{id}/cancel", post(studies::cancel))
         .route("/api/studies/{id}/runs", get(studies::runs))

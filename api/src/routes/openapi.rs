@@ -41,7 +41,7 @@ use optimizer::trial::problems::Problem;
         health::healthz,
         document,
         trials::create, trials::list, trials::get_one, trials::delete,
-        studies::create, studies::list, studies::get_one, studies::delete, studies::events, studies::cancel, studies::runs,
+        studies::create, studies::list, studies::get_one, studies::update, studies::delete, studies::events, studies::cancel, studies::runs,
         studies::result, studies::parameters, studies::results, studies::evaluations, studies::statistics,
         studies::convergence, studies::traces,
         parameters::list,
@@ -49,7 +49,7 @@ use optimizer::trial::problems::Problem;
     ),
     components(schemas(
         ErrorBody, ErrorDetail, TrialRecord, StudyRecord, StudyState, Progress, GaRunRecord, RunStatus, StudyEvent,
-        studies::CreateStudyRequest, studies::StudyCreated, crate::service::traces::TraceResponse, crate::service::traces::SegmentTrace,
+        studies::CreateStudyRequest, studies::UpdateStudyRequest, crate::service::studies::RunProgress, studies::StudyCreated, crate::service::traces::TraceResponse, crate::service::traces::SegmentTrace,
         parameters::TunedParameters, health::Health,
         calibrations::CalibrationRequest, calibrations::CalibrationFitted,
         StudyResult, StudyConfig, ParameterSet, ResultRow, EvaluationRecord, BaselineRecord, Table1, ConvergenceRecord,

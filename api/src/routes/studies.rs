@@ -27,9 +27,9 @@ use crate::error::{ApiError, ErrorBody};
 use crate::events::StudyEvent;
 use crate::server::AppState;
 use crate::service::results::{self, CsvTable};
-use crate::service::studies::{self, Cancelled};
+use crate::service::studies::{self, Cancelled, RunProgress};
 use crate::service::traces::{self, TraceResponse, TraceSpec};
-use crate::store::{GaRunRecord, StudyRecord};
+use crate::store::StudyRecord;
 
 /// The body of `POST /api/studies`: trial ids and a configuration — the whole
 /// `StudyConfig` under `config` (every field optional, defaults as `kftune tune`), and/or
@@ -74,6 +74,10 @@ pub struct CreateStudyRequest {
     pub objective: Option<Objective>,
     /// GA runs per unit of work from derived seeds, the best kept, as `--restarts`.
     pub restarts: Option<usize>,
+    /// A name for the study (at most 200 characters, one line); no part of the computation.
+    pub name: Option<String>,
+    /// Notes on the study (at most 10000 characters); no part of the computation.
+    pub notes: Option<String>,
 }
 
 impl CreateStudyRequest {
@@ -138,27 +142,10 @@ pub fn error_field(e: &serde_path_to_error::Error<serde_json::Error>) -> String 
         (status = 422, description = "Invalid configuration; each problem names its field", body = ErrorBody),
     ))]
 pub async fn create(State(state): State<AppState>, request: Request) -> Result<Response, ApiError> {
-    match media_type(&request).as_deref() {
-        Some("application/json") => {}
-        other => {
-            return Err(ApiError::UnsupportedMediaType(format!(
-                "expected application/json, found {}",
-                other.unwrap_or("no content type")
-            )));
-        }
-    }
-    let limit = state.config.max_body_bytes;
-    let bytes = Bytes::from_request(request, &state).await.map_err(|e| body_error(limit, e.status(), e.body_text()))?;
-    let mut de = serde_json::Deserializer::from_slice(&bytes);
-    let body: CreateStudyRequest = match serde_path_to_error::deserialize(&mut de) {
-        Ok(b) => b,
-        Err(e) if e.inner().is_syntax() || e.inner().is_eof() => {
-            return Err(ApiError::BadRequest(format!("the body is not valid JSON: {}", e.inner())));
-        }
-        Err(e) => return Err(ApiError::invalid_study([(error_field(&e), e.inner().to_string())])),
-    };
+    let body: CreateStudyRequest = json_body(&state, request).await?;
     let config = body.resolved_config();
-    let study = studies::create(&state, body.trials, config).await?;
+    let text = studies::StudyTextChange { name: body.name, notes: body.notes };
+    let study = studies::create(&state, body.trials, config, text).await?;
     let url = format!("/api/studies/{}", study.id);
     let created = StudyCreated { id: study.id, url: url.clone(), events_url: format!("{url}/events"), study };
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, url)], Json(created)).into_response())
@@ -179,6 +166,60 @@ pub async fn get_one(State(state): State<AppState>, Path(id): Path<String>) -> R
     Ok(Json(studies::get(&state, parse_id(&id, "study")?).await?))
 }
 
+/// The body of `PATCH /api/studies/{id}`: the fields to change; a field left out keeps its
+/// value, an empty string clears it.
+#[derive(Clone, Debug, Default, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct UpdateStudyRequest {
+    /// The study's name (at most 200 characters, one line).
+    pub name: Option<String>,
+    /// Notes on the study (at most 10000 characters).
+    pub notes: Option<String>,
+}
+
+/// Change a study's name or notes (any state; the computation is not touched).
+#[utoipa::path(patch, path = "/api/studies/{id}", tag = "studies",
+    params(("id" = i64, Path, description = "Study id")),
+    request_body(content = UpdateStudyRequest, content_type = "application/json"),
+    responses((status = 200, description = "The updated study", body = StudyRecord),
+        (status = 400, description = "Not JSON", body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 413, body = ErrorBody), (status = 415, description = "Not application/json", body = ErrorBody),
+        (status = 422, description = "A name or notes too long; the problem names its field", body = ErrorBody)))]
+pub async fn update(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    request: Request,
+) -> Result<Json<StudyRecord>, ApiError> {
+    let id = parse_id(&id, "study")?;
+    let body: UpdateStudyRequest = json_body(&state, request).await?;
+    let change = studies::StudyTextChange { name: body.name, notes: body.notes };
+    Ok(Json(studies::update_text(&state, id, change).await?))
+}
+
+/// A JSON request body, typed: 415 unless `application/json`, 400 unless JSON, 422 naming
+/// the field serde refused.
+async fn json_body<T: serde::de::DeserializeOwned>(state: &AppState, request: Request) -> Result<T, ApiError> {
+    match media_type(&request).as_deref() {
+        Some("application/json") => {}
+        other => {
+            return Err(ApiError::UnsupportedMediaType(format!(
+                "expected application/json, found {}",
+                other.unwrap_or("no content type")
+            )));
+        }
+    }
+    let limit = state.config.max_body_bytes;
+    let bytes = Bytes::from_request(request, state).await.map_err(|e| body_error(limit, e.status(), e.body_text()))?;
+    let mut de = serde_json::Deserializer::from_slice(&bytes);
+    match serde_path_to_error::deserialize(&mut de) {
+        Ok(b) => Ok(b),
+        Err(e) if e.inner().is_syntax() || e.inner().is_eof() => {
+            Err(ApiError::BadRequest(format!("the body is not valid JSON: {}", e.inner())))
+        }
+        Err(e) => Err(ApiError::invalid_study([(error_field(&e), e.inner().to_string())])),
+    }
+}
+
 /// Delete a study with its GA runs and results; a running study is cancelled first. Its
 /// trials stay (and can be deleted once no study uses them).
 #[utoipa::path(delete, path = "/api/studies/{id}", tag = "studies",
@@ -189,12 +230,29 @@ pub async fn delete(State(state): State<AppState>, Path(id): Path<String>) -> Re
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// The state of each GA run (pending, running, done), its saved generation and attempts.
+/// Query of the GA-run states.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct RunsQuery {
+    /// Also each run's best training cost and its cost per generation so far (from its saved
+    /// state while it runs, from its result once done): the convergence of a study still
+    /// running, and what a cancelled or failed study finished.
+    pub history: Option<bool>,
+}
+
+/// The state of each GA run (pending, running, done), its saved generation and attempts;
+/// with `?history=true` also its costs so far.
 #[utoipa::path(get, path = "/api/studies/{id}/runs", tag = "studies",
-    params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, body = Vec<GaRunRecord>), (status = 404, body = ErrorBody)))]
-pub async fn runs(State(state): State<AppState>, Path(id): Path<String>) -> Result<Json<Vec<GaRunRecord>>, ApiError> {
-    Ok(Json(studies::runs(&state, parse_id(&id, "study")?).await?))
+    params(("id" = i64, Path, description = "Study id"), RunsQuery),
+    responses((status = 200, body = Vec<RunProgress>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn runs(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    query: QueryResult<RunsQuery>,
+) -> Result<Json<Vec<RunProgress>>, ApiError> {
+    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+    Ok(Json(studies::runs(&state, parse_id(&id, "study")?, q.history.unwrap_or(false)).await?))
 }
 
 /// Ask a study to stop.

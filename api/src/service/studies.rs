@@ -4,27 +4,65 @@
 use std::time::Duration;
 
 use futures::Stream;
+use optimizer::ga::GenerationRecord;
 use optimizer::study::{Study, StudyConfig};
+use serde::{Deserialize, Serialize};
 use tokio::sync::broadcast::error::RecvError;
 
 use crate::error::ApiError;
 use crate::events::StudyEvent;
 use crate::server::AppState;
-use crate::store::{CancelOutcome, CreateStudyOutcome, GaRunRecord, NewGaRun, NewStudy, StudyRecord};
+use crate::store::{CancelOutcome, CreateStudyOutcome, GaRunRecord, NewGaRun, NewStudy, StudyRecord, StudyText};
 
 fn config_problems(problems: Vec<optimizer::study::ConfigProblem>) -> ApiError {
     ApiError::invalid_study(problems.into_iter().map(|p| (p.field, p.message)))
 }
 
-/// Check `config` against the trials `trial_ids`, plan its GA runs and queue it.
+/// The longest study name and notes, in characters.
+const MAX_NAME_CHARS: usize = 200;
+const MAX_NOTES_CHARS: usize = 10_000;
+
+/// A change of a study's name and notes as asked: `None` keeps a field, an empty (or
+/// blank) string clears it.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct StudyTextChange {
+    pub name: Option<String>,
+    pub notes: Option<String>,
+}
+
+impl StudyTextChange {
+    /// `current` with this change applied, or the problems (field, message) of the new text.
+    fn applied_to(self, current: StudyText) -> Result<StudyText, ApiError> {
+        let mut problems = Vec::new();
+        let mut field = |name: &str, value: Option<String>, old: Option<String>, max: usize, one_line: bool| {
+            let Some(value) = value else { return old };
+            let value = value.trim();
+            if value.chars().count() > max {
+                problems.push((name.to_string(), format!("at most {max} characters, found {}", value.chars().count())));
+            } else if value.chars().any(|c| c.is_control() && !(c == '\n' || c == '\t') || one_line && c == '\n') {
+                let what = if one_line { "line breaks or control characters" } else { "control characters" };
+                problems.push((name.to_string(), format!("must not contain {what}")));
+            }
+            (!value.is_empty()).then(|| value.to_string())
+        };
+        let name = field("name", self.name, current.name, MAX_NAME_CHARS, true);
+        let notes = field("notes", self.notes, current.notes, MAX_NOTES_CHARS, false);
+        if problems.is_empty() { Ok(StudyText { name, notes }) } else { Err(ApiError::invalid_study(problems)) }
+    }
+}
+
+/// Check `config` against the trials `trial_ids`, plan its GA runs and queue it with its
+/// name and notes.
 pub(crate) async fn create(
     state: &AppState,
     trial_ids: Vec<i64>,
     config: StudyConfig,
+    text: StudyTextChange,
 ) -> Result<StudyRecord, ApiError> {
     if trial_ids.is_empty() {
         return Err(ApiError::invalid_study([("trials".to_string(), "expected at least one trial id".to_string())]));
     }
+    let text = text.applied_to(StudyText::default())?;
     let problems = config.check();
     if !problems.is_empty() {
         return Err(config_problems(problems));
@@ -53,7 +91,7 @@ pub(crate) async fn create(
     let (config, runs) = planned.map_err(|optimizer::study::StudyError::Config(p)| config_problems(p))?;
     let config_json =
         serde_json::to_string(&config).map_err(|e| ApiError::Internal(format!("serialising the config: {e}")))?;
-    let new = NewStudy { config_json, trial_ids, runs, generations_per_run: config.ga.generations as i64 };
+    let new = NewStudy { config_json, text, trial_ids, runs, generations_per_run: config.ga.generations as i64 };
     let study = match state.store.create_study(new).await? {
         CreateStudyOutcome::Created(s) => s,
         CreateStudyOutcome::UnknownTrial { position, id } => {
@@ -73,10 +111,74 @@ pub(crate) async fn get(state: &AppState, id: i64) -> Result<StudyRecord, ApiErr
     state.store.get_study(id).await?.ok_or_else(|| ApiError::NotFound(format!("no study {id}")))
 }
 
-/// The state of each GA run of study `id`.
-pub(crate) async fn runs(state: &AppState, id: i64) -> Result<Vec<GaRunRecord>, ApiError> {
+/// Change the name or notes of study `id`.
+pub(crate) async fn update_text(state: &AppState, id: i64, change: StudyTextChange) -> Result<StudyRecord, ApiError> {
     let study = get(state, id).await?;
-    Ok(state.store.ga_runs(study.id, false).await?)
+    let text = change.applied_to(StudyText { name: study.name, notes: study.notes })?;
+    state
+        .store
+        .set_study_text(id, &text, crate::now_ms())
+        .await?
+        .ok_or_else(|| ApiError::NotFound(format!("no study {id}")))
+}
+
+/// A GA run's state and, when asked for, its costs so far.
+#[derive(Clone, Debug, Serialize, utoipa::ToSchema)]
+pub struct RunProgress {
+    #[serde(flatten)]
+    pub run: GaRunRecord,
+    /// The best training cost (degrees) so far; absent for a run not started, or not asked for.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub best_cost: Option<f64>,
+    /// Best and mean cost per generation so far (asked for with `?history=true`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub history: Option<Vec<GenerationRecord>>,
+}
+
+/// The costs a saved GA state holds (the rest of it — population, random state — is skipped).
+#[derive(Deserialize)]
+struct SavedCosts {
+    best_cost: Option<f64>,
+    #[serde(default)]
+    history: Vec<GenerationRecord>,
+}
+
+/// A finished run's result: its final state's costs.
+#[derive(Deserialize)]
+struct FinishedCosts {
+    outcome_state: SavedCosts,
+}
+
+fn costs_of(run: &GaRunRecord) -> Result<Option<SavedCosts>, serde_json::Error> {
+    if let Some(result) = &run.result {
+        return serde_json::from_str::<FinishedCosts>(result).map(|f| Some(f.outcome_state));
+    }
+    run.ga_state.as_deref().map(serde_json::from_str::<SavedCosts>).transpose()
+}
+
+/// The state of each GA run of study `id`; with `history`, also its costs so far.
+pub(crate) async fn runs(state: &AppState, id: i64, history: bool) -> Result<Vec<RunProgress>, ApiError> {
+    let study = get(state, id).await?;
+    let runs = state.store.ga_runs(study.id, history).await?;
+    if !history {
+        return Ok(runs.into_iter().map(|run| RunProgress { run, best_cost: None, history: None }).collect());
+    }
+    tokio::task::spawn_blocking(move || {
+        runs.into_iter()
+            .map(|run| {
+                let costs = costs_of(&run).map_err(|e| {
+                    ApiError::Internal(format!("the saved state of GA run {} does not parse: {e}", run.run_index))
+                })?;
+                let (best_cost, history) = match costs {
+                    Some(c) => (c.best_cost, Some(c.history)),
+                    None => (None, Some(Vec::new())),
+                };
+                Ok(RunProgress { run, best_cost, history })
+            })
+            .collect()
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("reading GA runs panicked: {e}")))?
 }
 
 /// How a cancel went.

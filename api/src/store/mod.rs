@@ -176,6 +176,10 @@ pub struct StudyRecord {
     pub progress: Progress,
     /// Why the study failed (state `failed`).
     pub error: Option<String>,
+    /// The user's name for the study (set at submission, editable).
+    pub name: Option<String>,
+    /// The user's notes on the study (set at submission, editable).
+    pub notes: Option<String>,
     /// A cancel was asked for and the study has not stopped yet.
     pub cancel_requested: bool,
     pub created_at: i64,
@@ -194,9 +198,17 @@ pub struct NewGaRun {
     pub start_point: i64,
 }
 
+/// A study's free text: its name and notes (no part of the computation).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct StudyText {
+    pub name: Option<String>,
+    pub notes: Option<String>,
+}
+
 /// A study to insert (queued, with its GA runs pending and its job enqueued).
 pub struct NewStudy {
     pub config_json: String,
+    pub text: StudyText,
     pub trial_ids: Vec<i64>,
     pub runs: Vec<NewGaRun>,
     pub generations_per_run: i64,
@@ -362,6 +374,8 @@ pub trait Store: Send + Sync + 'static {
     async fn create_study(&self, study: NewStudy) -> StoreResult<CreateStudyOutcome>;
     async fn list_studies(&self) -> StoreResult<Vec<StudyRecord>>;
     async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>>;
+    /// Replace a study's name and notes; the updated record, or None when there is no such study.
+    async fn set_study_text(&self, id: i64, text: &StudyText, now_ms: i64) -> StoreResult<Option<StudyRecord>>;
     /// The StudyResult JSON of a completed study.
     async fn study_result(&self, id: i64) -> StoreResult<Option<String>>;
     /// GA runs of a study; `with_documents` also loads the saved state and result.

@@ -114,7 +114,7 @@ fn trial_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<TrialRecord> {
 /// A study row with its progress derived from its GA runs (a done run counts its whole
 /// generation budget, as `Study::run_all` reports it).
 const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_runs_total, s.generations_total, \
-     s.error, s.created_at, s.updated_at, s.started_at, s.finished_at, \
+     s.error, s.name, s.notes, s.created_at, s.updated_at, s.started_at, s.finished_at, \
      (SELECT count(*) FROM ga_runs g WHERE g.study_id = s.id AND g.status = 'done') AS ga_runs_done, \
      (SELECT coalesce(sum(CASE WHEN g.status = 'done' THEN s.generations_total / max(s.ga_runs_total, 1) \
          ELSE min(coalesce(g.generation, 0), s.generations_total / max(s.ga_runs_total, 1)) END), 0) \
@@ -141,6 +141,8 @@ fn study_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<StudyRecord> {
             generations_total: row.try_get("generations_total")?,
         },
         error: row.try_get("error")?,
+        name: row.try_get("name")?,
+        notes: row.try_get("notes")?,
         cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
         created_at: row.try_get("created_at")?,
         updated_at: row.try_get("updated_at")?,
@@ -326,14 +328,16 @@ impl Store for SqliteStore {
         }
         let runs_total = study.runs.len() as i64;
         let study_id: i64 = sqlx::query_scalar(
-            "INSERT INTO studies (config, state, ga_runs_total, generations_total, created_at, updated_at) \
-             VALUES (?, 'queued', ?, ?, ?, ?) RETURNING id",
+            "INSERT INTO studies (config, state, ga_runs_total, generations_total, created_at, updated_at, name, notes) \
+             VALUES (?, 'queued', ?, ?, ?, ?, ?, ?) RETURNING id",
         )
         .bind(&study.config_json)
         .bind(runs_total)
         .bind(runs_total * study.generations_per_run)
         .bind(now)
         .bind(now)
+        .bind(&study.text.name)
+        .bind(&study.text.notes)
         .fetch_one(&mut *tx)
         .await?;
         for (position, id) in study.trial_ids.iter().enumerate() {
@@ -375,6 +379,20 @@ impl Store for SqliteStore {
     }
 
     async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>> {
+        fetch_study(&self.pool, id).await
+    }
+
+    async fn set_study_text(&self, id: i64, text: &StudyText, now_ms: i64) -> StoreResult<Option<StudyRecord>> {
+        let updated = sqlx::query("UPDATE studies SET name = ?, notes = ?, updated_at = ? WHERE id = ?")
+            .bind(&text.name)
+            .bind(&text.notes)
+            .bind(now_ms)
+            .bind(id)
+            .execute(&self.pool)
+            .await?;
+        if updated.rows_affected() == 0 {
+            return Ok(None);
+        }
         fetch_study(&self.pool, id).await
     }
 

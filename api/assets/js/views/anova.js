@@ -4,7 +4,7 @@
 // comparisons. The caveat about what the subjects are comes first.
 
 import { get } from "../api.js";
-import { h, fmt, fmtP, label } from "../dom.js";
+import { apiCsvLink, h, fmt, fmtP, fmtSmall, label, richText, tableBlock } from "../dom.js";
 import { caveat } from "./intervals.js";
 
 export async function render(root, { id }, ctx) {
@@ -12,7 +12,7 @@ export async function render(root, { id }, ctx) {
   const anova = statistics.anova;
   root.append(caveat(statistics) || h("div", { class: "note small", dataset: { testid: "caveat" } }, "Subjects are not independent samples unless they are separate trials."));
   if (!anova) {
-    root.append(h("div", { class: "note" }, `No repeated-measures ANOVA: ${statistics.unavailable || "not computed"}.`));
+    root.append(h("div", { class: "note" }, "No repeated-measures ANOVA: ", richText(statistics.unavailable || "not computed"), "."));
     return;
   }
   root.append(
@@ -20,19 +20,21 @@ export async function render(root, { id }, ctx) {
       "p",
       { class: "lead" },
       `Factors: ${anova.factors.map((f) => `${f.name} (${f.levels.map(label).join(", ")})`).join("; ")}. ${anova.n_subjects} subjects (${statistics.subjects}). ` +
-        `Mauchly's χ² uses the ${anova.mauchly_approximation} approximation.`,
+        `Mauchly's χ² uses the ${anova.mauchly_approximation} approximation. `,
+      apiCsvLink(`/api/studies/${id}/statistics?format=csv`, `study-${id}-anova-cells.csv`, "The cells it was computed from (CSV, from the API)"),
+      ".",
     ),
     h("h2", {}, "Tests of within-subjects effects"),
-    h("div", { class: "table-wrap" }, effectsTable(anova.effects)),
+    tableBlock(effectsTable(anova.effects), { filename: `study-${id}-anova-effects.csv` }),
     h("h2", {}, "Mauchly's test of sphericity"),
-    h("div", { class: "table-wrap" }, mauchlyTable(anova.effects)),
+    tableBlock(mauchlyTable(anova.effects), { filename: `study-${id}-mauchly.csv` }),
     h("h2", {}, `Estimated marginal means (${Math.round(100 * anova.confidence_level)}% CI)`),
-    h("div", { class: "grid2" }, anova.marginal_means.filter((m) => m.factors.length < 3).map(meansTable)),
-    collapsed("Three-way cell means", anova.marginal_means.filter((m) => m.factors.length >= 3).map(meansTable)),
+    h("div", { class: "grid2" }, anova.marginal_means.filter((m) => m.factors.length < 3).map((m) => meansTable(m, id))),
+    collapsed("Three-way cell means", anova.marginal_means.filter((m) => m.factors.length >= 3).map((m) => meansTable(m, id))),
     h("h2", {}, "Pairwise comparisons"),
-    h("div", { class: "grid2" }, anova.pairwise.map(pairwiseTable)),
-    collapsed("Simple pairwise comparisons (one factor within each level of another)", (anova.simple_pairwise || []).map(pairwiseTable)),
-    anova.notes && anova.notes.length ? h("div", { class: "note small" }, anova.notes.join(" ")) : null,
+    h("div", { class: "grid2" }, anova.pairwise.map((f, i) => pairwiseTable(f, `study-${id}-pairwise-${i + 1}.csv`))),
+    collapsed("Simple pairwise comparisons (one factor within each level of another)", (anova.simple_pairwise || []).map((f, i) => pairwiseTable(f, `study-${id}-simple-pairwise-${i + 1}.csv`))),
+    anova.notes && anova.notes.length ? h("div", { class: "note small", dataset: { testid: "anova-notes" } }, richText(anova.notes.join(" "))) : null,
   );
 }
 
@@ -57,11 +59,11 @@ function effectsTable(effects) {
           { dataset: { effect: e.effect, correction: name } },
           i === 0 ? h("th", { rowspan: 4 }, e.effect) : null,
           h("td", {}, name),
-          h("td", { class: "num" }, fmt(e.ss, 3)),
+          h("td", { class: "num", dataset: { value: e.ss } }, fmt(e.ss, 3)),
           h("td", { class: "num" }, `${fmt(c.df1, Number.isInteger(c.df1) ? 0 : 3)}, ${fmt(c.df2, Number.isInteger(c.df2) ? 0 : 3)}`),
           h("td", { class: "num" }, fmt(c.ms, 3)),
-          h("td", { class: "num" }, fmt(e.f, 3)),
-          h("td", { class: "num" }, fmtP(c.p)),
+          h("td", { class: "num", dataset: { value: e.f } }, fmt(e.f, 3)),
+          h("td", { class: "num", dataset: { value: c.p, stat: "p" } }, fmtP(c.p)),
           h("td", { class: "num" }, i === 0 ? fmt(e.partial_eta_squared, 3) : ""),
           h("td", { class: "num" }, fmt(c.epsilon, 3)),
         ),
@@ -86,10 +88,10 @@ function mauchlyTable(effects) {
           "tr",
           {},
           h("th", {}, e.effect),
-          h("td", { class: "num" }, m.applicable ? fmt(m.w, 4) : "1 (two levels)"),
+          h("td", { class: "num", dataset: m.applicable ? { value: m.w, stat: "w" } : {} }, m.applicable ? fmtSmall(m.w, 4) : "1 (two levels)"),
           h("td", { class: "num" }, m.applicable ? fmt(m.chi_square, 3) : "–"),
           h("td", { class: "num" }, m.df),
-          h("td", { class: "num" }, m.applicable ? fmtP(m.p) : "–"),
+          h("td", { class: "num", dataset: m.applicable ? { value: m.p, stat: "p" } : {} }, m.applicable ? fmtP(m.p) : "–"),
           h("td", { class: "num" }, fmt(e.greenhouse_geisser.epsilon, 3)),
           h("td", { class: "num" }, fmt(e.huynh_feldt.epsilon, 3)),
           h("td", { class: "num" }, fmt(e.lower_bound.epsilon, 3)),
@@ -99,11 +101,8 @@ function mauchlyTable(effects) {
   );
 }
 
-function meansTable(m) {
-  return h(
-    "div",
-    {},
-    h("h3", {}, m.effect),
+function meansTable(m, id) {
+  return tableBlock(
     h(
       "table",
       { class: "data" },
@@ -111,20 +110,20 @@ function meansTable(m) {
       h(
         "tbody",
         {},
-        m.cells.map((c) => h("tr", {}, c.levels.map((l) => h("td", {}, label(l))), [c.mean, c.standard_error, c.ci_lower, c.ci_upper].map((v) => h("td", { class: "num" }, fmt(v, 3))))),
+        m.cells.map((c) => h("tr", {}, c.levels.map((l) => h("td", {}, label(l))), [c.mean, c.standard_error, c.ci_lower, c.ci_upper].map((v) => h("td", { class: "num", dataset: { value: v } }, fmt(v, 3))))),
       ),
     ),
+    { title: m.effect, filename: `study-${id}-means-${m.factors.join("-")}.csv` },
   );
 }
 
-function pairwiseTable(family) {
+function pairwiseTable(family, filename) {
   const within = family.within ? ` within ${family.within.factor} = ${label(family.within.level)}` : "";
   return h(
     "div",
     {},
-    h("h3", {}, `${family.factor}${within}`),
-    h("p", { class: "small muted" }, `${family.adjustment} over ${family.family_size} comparisons (${family.family}).`),
-    h(
+    h("p", { class: "small muted" }, `${family.adjustment} over ${family.family_size} comparisons (`, richText(family.family), ")."),
+    tableBlock(h(
       "table",
       { class: "data" },
       h("thead", {}, h("tr", {}, ["I", "J", "I − J", "SE", "t", "df", "p (adj.)", "CI"].map((t) => h("th", {}, t)))),
@@ -141,11 +140,11 @@ function pairwiseTable(family) {
             h("td", { class: "num" }, fmt(c.standard_error, 3)),
             h("td", { class: "num" }, fmt(c.t, 3)),
             h("td", { class: "num" }, c.df),
-            h("td", { class: "num" }, fmtP(c.p_bonferroni)),
+            h("td", { class: "num", dataset: { value: c.p_bonferroni, stat: "p" } }, fmtP(c.p_bonferroni)),
             h("td", { class: "num" }, `${fmt(c.ci_lower, 3)} – ${fmt(c.ci_upper, 3)}`),
           ),
         ),
       ),
-    ),
+    ), { title: `${family.factor}${within}`, filename }),
   );
 }

@@ -1,8 +1,8 @@
 // GA convergence: the best (and, optionally, the population's mean) training cost per
-// generation of each GA run of one filter and calibration, one line per optimisation start.
+// generation of each GA run of one filter and calibration, one line per optimisation start (numbered from 0, as the API numbers them).
 
 import { get } from "../api.js";
-import { choiceForm, h, label, selectField } from "../dom.js";
+import { apiCsvLink, choiceForm, h, label, selectField } from "../dom.js";
 import { COLORS, plot } from "../charts.js";
 
 export async function render(root, { id, config }, ctx) {
@@ -24,13 +24,14 @@ export async function render(root, { id, config }, ctx) {
   runs.forEach((run, i) => {
     const color = COLORS[i % COLORS.length];
     const points = (key) => run.history.filter((g) => typeof g[key] === "number").map((g) => ({ x: g.generation, y: g[key] }));
-    datasets.push({ label: severalTrials ? `start ${run.start + 1} (${run.trial})` : `start ${run.start + 1}`, data: points("best_cost"), borderColor: color, backgroundColor: color, pointRadius: 0, borderWidth: 2 });
-    if (choice.mean) datasets.push({ label: `start ${run.start + 1} mean`, data: points("mean_cost"), borderColor: color, backgroundColor: color, pointRadius: 0, borderWidth: 1, borderDash: [4, 3] });
+    datasets.push({ label: severalTrials ? `start ${run.start} (${run.trial})` : `start ${run.start}`, data: points("best_cost"), borderColor: color, backgroundColor: color, pointRadius: 0, borderWidth: 2 });
+    if (choice.mean) datasets.push({ label: `start ${run.start} mean`, data: points("mean_cost"), borderColor: color, backgroundColor: color, pointRadius: 0, borderWidth: 1, borderDash: [4, 3] });
   });
   const evaluations = runs.reduce((n, r) => n + (r.history.length ? r.history[r.history.length - 1].evaluations : 0), 0);
   root.append(
     form,
-    h("p", { class: "lead" }, `Training cost (mean RMSE over segments on the optimisation window, degrees) of the best individual per generation; ${runs.length} GA runs, ${evaluations} evaluations. Population ${config.ga.population}, ${config.ga.generations} generations.`),
+    h("p", { class: "lead" }, `Training cost (mean RMSE over segments on the optimisation window, degrees) of the best individual per generation; ${runs.length} GA runs, ${evaluations} evaluations. Population ${config.ga.population}, ${config.ga.generations} generations. `,
+      apiCsvLink(`/api/studies/${id}/convergence?format=csv`, `study-${id}-convergence.csv`, "Every run's history (CSV, from the API)")),
   );
   plot(
     root,

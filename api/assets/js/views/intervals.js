@@ -3,14 +3,14 @@
 // filter × calibration, each with its interval, drawn as bars with error bars.
 
 import { get } from "../api.js";
-import { h, label } from "../dom.js";
+import { h, label, richText } from "../dom.js";
 import { COLORS, plot } from "../charts.js";
 
 export async function render(root, { id }, ctx) {
   const { statistics } = await get(`/api/studies/${id}/statistics`, ctx);
   const anova = statistics.anova;
   if (!anova) {
-    root.append(h("div", { class: "note" }, `No intervals: the study has no repeated-measures ANOVA (${statistics.unavailable || "not computed"}).`));
+    root.append(h("div", { class: "note" }, "No intervals: the study has no repeated-measures ANOVA (", richText(statistics.unavailable || "not computed"), ")."));
     return;
   }
   const level = Math.round(100 * anova.confidence_level);
@@ -58,7 +58,7 @@ export async function render(root, { id }, ctx) {
 
 export function caveat(statistics) {
   const notes = statistics.notes && statistics.notes.length ? statistics.notes : [];
-  return notes.length ? h("div", { class: "note small", dataset: { testid: "caveat" } }, notes.join(" ")) : null;
+  return notes.length ? h("div", { class: "note small", dataset: { testid: "caveat" } }, richText(notes.join(" "))) : null;
 }
 
 function barChart(parent, name, title, labels, groups, ctx) {

@@ -2,7 +2,7 @@
 // stream, and the form that starts a new one.
 
 import { del, followEvents, get, post } from "../api.js";
-import { errorBox, fmtTime, h, label, stateBadge } from "../dom.js";
+import { errorBox, fmtTime, h, label, stateBadge, tableBlock } from "../dom.js";
 
 const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
@@ -14,7 +14,7 @@ export async function render(root, _match, ctx) {
   const table = h(
     "table",
     { class: "data", dataset: { testid: "studies" } },
-    h("thead", {}, h("tr", {}, ["Id", "Trials", "Filters", "Calibrations", "GA", "Seed", "State", "Progress", "Started", "Finished", ""].map((t) => h("th", {}, t)))),
+    h("thead", {}, h("tr", {}, ["Id", "Name", "Trials", "Filters", "Calibrations", "GA", "Seed", "State", "Progress", "Started", "Finished", ""].map((t) => h("th", {}, t)))),
     tbody,
   );
   const rows = new Map();
@@ -30,7 +30,7 @@ export async function render(root, _match, ctx) {
   root.append(
     h("h1", {}, "Studies"),
     h("p", { class: "lead" }, "A study tunes each filter × calibration × optimisation start with the GA and validates the tuned filters on the other half of the trial. Running studies update live."),
-    h("div", { class: "table-wrap" }, table),
+    tableBlock(table, { filename: "studies.csv" }),
     newStudyForm(trials, ctx, (record) => addRow(record, { prepend: true })),
   );
 }
@@ -53,6 +53,7 @@ function studyRow(record, trialNames, ctx) {
     "tr",
     { dataset: { studyId: record.id } },
     h("td", { class: "num" }, h("a", { href: `#/studies/${record.id}` }, record.id)),
+    h("td", { dataset: { testid: "study-name" }, title: record.notes || "" }, record.name ? h("a", { href: `#/studies/${record.id}` }, record.name) : h("span", { class: "muted" }, "–")),
     h("td", {}, record.trial_ids.map((id) => trialNames.get(id) || `#${id}`).join(", ")),
     h("td", {}, (config.filters || []).map(label).join(", ")),
     h("td", {}, (config.calibrations || []).join(", ") || "all"),
@@ -175,6 +176,8 @@ function newStudyForm(trials, ctx, onCreated) {
         const data = new FormData(form);
         const body = {
           trials: [Number(data.get("trial"))],
+          name: String(data.get("name") || ""),
+          notes: String(data.get("notes") || ""),
           filters: data.getAll("filters"),
           calibrations: data.getAll("calibrations"),
           population: Number(data.get("population")),
@@ -206,6 +209,8 @@ function newStudyForm(trials, ctx, onCreated) {
         }
       },
     },
+    h("label", {}, "Name", h("input", { name: "name", maxlength: 200, size: 28, placeholder: "optional" })),
+    h("label", {}, "Notes", h("textarea", { name: "notes", rows: 1, cols: 36, maxlength: 10000, placeholder: "optional" })),
     h("label", {}, "Trial", trialSelect),
     h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f, i) => h("label", {}, filterBoxes[i], label(f))), filterReason),
     calibrations,

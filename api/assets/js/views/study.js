@@ -1,10 +1,14 @@
-// One study: its configuration and state above, and one tab per way of looking at its result
-// (Table 1, tuned parameters, angle traces, RMSE with 95% CI, GA convergence, ANOVA). The
-// result endpoints answer 409 until the study has completed; the header says so and follows
-// the study's progress meanwhile.
+// One study: its name and notes (editable), the answer first — the headline of a completed
+// study, above everything else — then its configuration and one tab per way of looking at its
+// result (Table 1, verdict, tuned parameters, angle traces, RMSE with 95% CI, GA convergence,
+// ANOVA). A study that has not completed shows its live convergence instead (live.js), and a
+// cancelled or failed one what its finished GA runs computed. It can be cancelled and
+// deleted from here.
 
-import { followEvents, get } from "../api.js";
-import { h, label, stateBadge } from "../dom.js";
+import { del, get, patch, post } from "../api.js";
+import { errorBox, h, label, richText, stateBadge } from "../dom.js";
+import { headline } from "./headline.js";
+import * as live from "./live.js";
 import * as table1 from "./table1.js";
 import * as parameters from "./parameters.js";
 import * as traces from "./traces.js";
@@ -30,11 +34,23 @@ export function viewName(tab) {
 
 export async function render(root, id, tab, ctx) {
   const record = await get(`/api/studies/${id}`, ctx);
+  document.body.dataset.file = `study-${id}`;
   const config = record.config || {};
   const ga = config.ga || {};
   const stateHolder = h("span", {}, stateBadge(record.state));
+  const actions = h("div", { class: "actions" });
+  const setState = (state) => {
+    stateHolder.replaceChildren(stateBadge(state));
+    actions.replaceChildren(...actionButtons(id, state, actions));
+  };
+  setState(record.state);
+  root.append(h("div", { class: "title-row" }, h("h1", {}, record.name ? record.name : `Study ${id}`, " ", stateHolder, record.name ? h("span", { class: "muted small" }, ` study ${id}`) : null), actions));
+  root.append(textEditor(record));
+  const completed = record.state === "completed";
+  // The answer first: for a completed study, before its configuration and tabs.
+  const result = completed ? await get(`/api/studies/${id}/result`, ctx) : null;
+  if (result) root.append(headline(result, id));
   root.append(
-    h("h1", {}, `Study ${id} `, stateHolder),
     h(
       "dl",
       { class: "kv card small" },
@@ -44,23 +60,71 @@ export async function render(root, id, tab, ctx) {
       h("dt", {}, "GA"), h("dd", {}, `population ${ga.population}, ${ga.generations} generations, seed ${config.seed}`),
       h("dt", {}, "Protocol"), h("dd", {}, protocolText(config)),
     ),
-    h("nav", { class: "tabs" }, TABS.map(([key, title]) => h("a", { href: `#/studies/${id}/${key}`, class: key === tab ? "active" : "" }, title))),
   );
   const body = h("section");
-  root.append(body);
-  if (record.state !== "completed") {
-    body.append(h("div", { class: "note" }, notReadyText(record)));
-    if (record.state === "queued" || record.state === "running") {
-      // Reload this tab when the study completes.
-      followEvents(id, (name) => {
-        if (name === "completed") ctx.rerender();
-        else if (name === "failed" || name === "cancelled") stateHolder.replaceChildren(stateBadge(name));
-      }, ctx.signal).catch(() => {});
-    }
+  if (!completed) {
+    root.append(body);
+    await live.render(body, record, ctx, setState);
     return;
   }
+  root.append(h("nav", { class: "tabs" }, TABS.map(([key, title]) => h("a", { href: `#/studies/${id}/${key}`, class: key === tab ? "active" : "" }, title))), body);
   const render = TABS.find(([key]) => key === tab)[2];
-  await render(body, { id, record, config }, ctx);
+  await render(body, { id, record, config, result }, ctx);
+}
+
+/** Cancel (while it may still run) and Delete. */
+function actionButtons(id, state, host) {
+  const status = (error) => host.append(errorBox(error));
+  const running = state === "queued" || state === "running";
+  return [
+    running ? h("button", { type: "button", class: "secondary", dataset: { testid: "cancel-study" }, onclick: () => post(`/api/studies/${id}/cancel`).catch(status) }, "Cancel") : null,
+    h("button", {
+      type: "button",
+      class: "secondary danger",
+      dataset: { testid: "delete-study" },
+      onclick: async () => {
+        if (!window.confirm(`Delete study ${id} with its results? A running study is stopped first.`)) return;
+        try {
+          await del(`/api/studies/${id}`);
+          location.hash = "#/studies";
+        } catch (error) {
+          status(error);
+        }
+      },
+    }, "Delete"),
+  ].filter(Boolean);
+}
+
+/** The study's notes, and a form to change its name and notes (PATCH /api/studies/{id}). */
+function textEditor(record) {
+  const notes = h("div", { class: "notes", dataset: { testid: "study-notes" } }, record.notes ? richText(record.notes) : h("span", { class: "muted" }, "No notes."));
+  const name = h("input", { name: "name", value: record.name || "", maxlength: 200, size: 40, placeholder: `Study ${record.id}` });
+  const text = h("textarea", { name: "notes", rows: 3, cols: 60, maxlength: 10000 }, record.notes || "");
+  const status = h("div");
+  const form = h(
+    "form",
+    {
+      class: "card inline",
+      hidden: true,
+      dataset: { testid: "edit-study" },
+      onsubmit: async (e) => {
+        e.preventDefault();
+        status.replaceChildren();
+        try {
+          await patch(`/api/studies/${record.id}`, { name: name.value, notes: text.value });
+          window.dispatchEvent(new HashChangeEvent("hashchange"));
+        } catch (error) {
+          status.append(errorBox(error));
+        }
+      },
+    },
+    h("label", {}, "Name", name),
+    h("label", {}, "Notes", text),
+    h("button", { type: "submit" }, "Save"),
+    status,
+  );
+  const edit = h("button", { type: "button", class: "secondary small", dataset: { testid: "edit-study-open" }, onclick: () => { form.hidden = !form.hidden; } }, "Edit name and notes");
+  return h("div", { class: "study-text" }, h("div", { class: "notes-row" }, notes, edit), form);
 }
 
 function protocolText(config) {
@@ -73,12 +137,4 @@ function protocolText(config) {
   parts.push(`${config.initialisation || "cold"} initialisation`);
   parts.push(`objective ${config.objective || "window"}, ${config.restarts || 1} restart(s)`);
   return parts.join(", ");
-}
-
-function notReadyText(record) {
-  switch (record.state) {
-    case "failed": return `The study failed: ${record.error || "no reason recorded"}.`;
-    case "cancelled": return "The study was cancelled; it has no results.";
-    default: return `The study is ${record.state}; its results appear here when it completes.`;
-  }
 }

@@ -3,29 +3,18 @@
 // baselines under every calibration. The SD over the validations shows on hover; the lowest
 // RMSE of each row is bold.
 
-import { download, get, token } from "../api.js";
-import { fmt, h, label } from "../dom.js";
+import { get } from "../api.js";
+import { fmt, h, label, tableBlock } from "../dom.js";
 
 export async function render(root, { id }, ctx) {
   const { table1 } = await get(`/api/studies/${id}/results`, ctx);
-  const csv = `/api/studies/${id}/results?format=csv`;
   root.append(
-    h("p", { class: "lead" }, "Mean over the optimisation × validation start combinations. RMSE in degrees; the last row is the fraction of steps whose update used an accelerometer. Hover a cell for its SD."),
-    h(
-      "p",
-      {},
-      h("a", {
-        href: csv,
-        download: `study-${id}-results.csv`,
-        dataset: { testid: "csv" },
-        onclick: (e) => {
-          if (!token()) return; // a plain link works without a token
-          e.preventDefault();
-          download(csv, `study-${id}-results.csv`);
-        },
-      }, "Download the result rows as CSV"),
-    ),
-    h("div", { class: "table-wrap" }, table(table1)),
+    h("p", { class: "lead" }, "Mean over the optimisation × validation start combinations. RMSE in degrees; the last row is the fraction of steps whose update used an accelerometer. Hover a cell for its SD. The segment column stays in place while the table scrolls sideways."),
+    tableBlock(table(table1), {
+      filename: `study-${id}-table1.csv`,
+      apiCsv: `/api/studies/${id}/results?format=csv`,
+      apiCsvText: "result rows (CSV, from the API)",
+    }),
   );
 }
 
@@ -41,8 +30,8 @@ function table(t) {
   const thead = h(
     "thead",
     {},
-    h("tr", { class: "group-head" }, h("th", {}, ""), methods.map((m) => h("th", { colspan: m.span, class: isBaseline(m.method) ? "baseline" : "" }, label(m.method)))),
-    h("tr", {}, h("th", {}, "segment"), t.columns.map((c) => h("th", { class: "num", title: `protocol group: ${c.group}` }, c.calibration, h("div", { class: "muted small" }, c.group)))),
+    h("tr", { class: "group-head" }, h("th", { class: "sticky" }, ""), methods.map((m) => h("th", { colspan: m.span, class: isBaseline(m.method) ? "baseline" : "" }, label(m.method)))),
+    h("tr", {}, h("th", { class: "sticky" }, "segment"), t.columns.map((c) => h("th", { class: "num", title: `protocol group: ${c.group}`, dataset: { csv: `${c.calibration} (${c.group})` } }, c.calibration, h("div", { class: "muted small" }, c.group)))),
   );
   const tbody = h(
     "tbody",
@@ -55,7 +44,7 @@ function table(t) {
       return h(
         "tr",
         {},
-        h("th", {}, row.label === "accel use" ? "accel use (fraction)" : row.label),
+        h("th", { class: "sticky", dataset: { testid: "segment-cell" } }, row.label === "accel use" ? "accel use (fraction)" : row.label),
         row.cells.map((cell, i) => {
           const col = t.columns[i];
           const v = values[i];
@@ -72,5 +61,5 @@ function table(t) {
       );
     }),
   );
-  return h("table", { class: "data", dataset: { testid: "table1" } }, thead, tbody);
+  return h("table", { class: "data wide", dataset: { testid: "table1" } }, thead, tbody);
 }

@@ -3,7 +3,7 @@
 // exactly as `kftune validate` does and lists every problem when it refuses it.
 
 import { del, get, postForm } from "../api.js";
-import { errorBox, fmt, fmtTime, h } from "../dom.js";
+import { errorBox, fmt, fmtTime, h, tableBlock } from "../dom.js";
 
 export async function render(root, _match, ctx) {
   const list = await get("/api/trials", ctx);
@@ -11,7 +11,7 @@ export async function render(root, _match, ctx) {
     h("h1", {}, "Trials"),
     h("p", { class: "lead" }, "Every stored trial passed all of the import's checks (those kftune validate runs) when it was submitted; a refused trial leaves nothing stored."),
   );
-  root.append(h("div", { class: "table-wrap" }, trialTable(list, ctx)));
+  root.append(tableBlock(trialTable(list, ctx), { filename: "trials.csv" }));
   root.append(uploadForm(ctx));
 }
 
