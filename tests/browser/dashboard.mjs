@@ -1283,6 +1283,12 @@ async function narrowView() {
   }
   await open(`/#/studies/${STUDY}/table1`, 'table1');
   await checkWideTable('table1');
+  // Shown scrolled part-way, so the fixed segment column is seen over the scrolled columns.
+  await page.evaluate(() => {
+    const wrap = window.__kf.one('table[data-testid="table1"]').closest('.table-wrap');
+    wrap.scrollIntoView({ block: 'end' });
+    wrap.scrollLeft = wrap.scrollWidth / 2;
+  });
   await screenshot('table1-800', { fullPage: false });
   await open(`/#/studies/${STUDY}/traces`, 'traces');
   await expectPlot('traces');

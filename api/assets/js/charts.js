@@ -76,7 +76,10 @@ export function plot(parent, name, config, ctx, { title, tall = false } = {}) {
   const spacer = document.createElement("span");
   spacer.className = "spacer";
   bar.append(spacer);
-  parent.append(bar, box);
+  const figure = document.createElement("div");
+  figure.className = "figure";
+  figure.append(bar, box);
+  parent.append(figure);
   const chart = new Chart(canvas, config);
   ctx.charts.push(chart);
   const file = `${(document.body.dataset.file || "kftune")}-${name}`;

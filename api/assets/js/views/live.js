@@ -47,6 +47,7 @@ export async function render(root, record, ctx, onState) {
   };
   showProgress(record.progress, record.state);
 
+  let state = record.state;
   let loading = null;
   let again = false;
   let last = 0;
@@ -66,7 +67,7 @@ export async function render(root, record, ctx, onState) {
       const points = runs.reduce((n, r) => n + (r.history ? r.history.length : 0), 0);
       summary.dataset.points = String(points);
       summary.dataset.done = String(done);
-      summary.textContent = `${runs.length} GA runs: ${done} done, ${runs.filter((r) => r.status === "running").length} running; ${points} generations recorded. One line per run, coloured by filter (${filters.map(label).join(", ")}).`;
+      summary.textContent = `${runs.length} GA runs: ${done} done, ${runs.filter((r) => r.status === "running").length} ${TERMINAL.has(state) ? "stopped part-way" : "running"}; ${points} generations recorded. One line per run, coloured by filter (${filters.map(label).join(", ")}).`;
     })();
     try {
       await loading;
@@ -82,9 +83,9 @@ export async function render(root, record, ctx, onState) {
 
   if (!TERMINAL.has(record.state)) {
     followEvents(id, (name, data) => {
-      const state = TERMINAL.has(name) ? name : data.state;
+      state = TERMINAL.has(name) ? name : data.state || state;
       showProgress(data.progress, state);
-      if (state) onState(state);
+      onState(state);
       if (name === "completed") {
         ctx.rerender();
         return;

@@ -139,7 +139,7 @@ function summaryTable(groups, columns) {
   );
 }
 
-/** One parameter: its median per filter × calibration (x) and segment (colour), the bar its min–max. */
+/** One parameter: its median per filter × calibration (x) and segment (colour) as a bar, the error bar its min–max. */
 function summaryPlot(parent, key, title, groups, ctx) {
   const cells = [...new Set(groups.map((g) => `${label(g.filter)} ${g.calibration}`))];
   const segments = [...new Set(groups.map((g) => g.segment))];
@@ -151,18 +151,17 @@ function summaryPlot(parent, key, title, groups, ctx) {
       label: segment,
       data: of.map((g) => (g && g.values[key] ? g.values[key].median : null)),
       intervals: of.map((g) => (g && g.values[key] ? [g.values[key].min, g.values[key].max] : null)),
-      showLine: false,
-      pointRadius: 4,
       borderColor: color,
-      backgroundColor: color,
+      backgroundColor: `${color}99`,
+      borderWidth: 1,
     };
   });
   const chart = plot(parent, `parameter-${key}`, {
-    type: "line",
+    type: "bar",
     data: { labels: cells, datasets },
     options: {
       scales: {
-        x: { type: "category", offset: true, ticks: { autoSkip: false, maxRotation: 60 } },
+        x: { type: "category", ticks: { autoSkip: false, maxRotation: 60 } },
         y: { type: log ? "logarithmic" : "linear", title: { display: true, text: `${title}${log ? ", log scale" : ""}` } },
       },
       plugins: { tooltip: { callbacks: { label: (item) => `${item.dataset.label}: median ${fmtParam(item.raw)}` } } },

@@ -39,7 +39,10 @@ export async function render(root, id, tab, ctx) {
   const ga = config.ga || {};
   const stateHolder = h("span", {}, stateBadge(record.state));
   const actions = h("div", { class: "actions" });
+  let shown = null;
   const setState = (state) => {
+    if (state === shown) return; // progress events repeat the state: keep the buttons as they are
+    shown = state;
     stateHolder.replaceChildren(stateBadge(state));
     actions.replaceChildren(...actionButtons(id, state, actions));
   };
