@@ -8,7 +8,9 @@
 
 import { get } from "../api.js";
 import { h, fmt, label, selectField } from "../dom.js";
-import { COLORS, plot } from "../charts.js";
+import { plot } from "../charts.js";
+
+const ESTIMATE_COLORS = ["#2563eb", "#dc2626", "#0891b2", "#db2777", "#ca8a04", "#4b5563", "#65a30d", "#c2410c"];
 
 export async function render(root, { id, record, config }, ctx) {
   const trials = await get("/api/trials", ctx);
@@ -72,7 +74,8 @@ export async function render(root, { id, record, config }, ctx) {
   // Update markers as a rug along the bottom of the plot (their own 0–1 axis), so that they
   // neither hide the curves nor change the angle axis.
   seg0.accel_update.forEach((used, i) => used && updates.push({ x: first.time_s[i], y: 0.025 }));
-  const colorOf = (i) => COLORS[i % COLORS.length];
+  // Estimate colours that none of the fixed curves (reference, accelerometer-only, gyro-only, VQF) use.
+  const colorOf = (i) => ESTIMATE_COLORS[i % ESTIMATE_COLORS.length];
   root.append(
     h("p", { class: "small" },
       `${first.calibration}, ${seg0.segment}, parameters of optimisation start ${first.opt_start}, ${first.window} window` +
