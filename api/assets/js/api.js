@@ -48,6 +48,25 @@ async function sendJson(method, path, json, signal) {
   return parse(await fetch(path, init));
 }
 
+/**
+ * Every item of a list endpoint: a plain JSON array, or a page of one — an object with the
+ * items in an array field (`items`, `data`, or its only array) and, when more follow, the
+ * address of the next page in `next` (or `links.next`), which is followed to the end.
+ */
+export async function getList(path, { signal } = {}) {
+  const all = [];
+  let next = path;
+  for (let pages = 0; next && pages < 1000; pages++) {
+    const body = await get(next, { signal });
+    if (Array.isArray(body)) return all.concat(body);
+    const arrays = Object.values(body || {}).filter(Array.isArray);
+    const items = Array.isArray(body?.items) ? body.items : Array.isArray(body?.data) ? body.data : arrays.length === 1 ? arrays[0] : [];
+    all.push(...items);
+    next = typeof body?.next === "string" ? body.next : typeof body?.links?.next === "string" ? body.links.next : null;
+  }
+  return all;
+}
+
 export async function post(path, json, { signal } = {}) {
   return sendJson("POST", path, json, signal);
 }

@@ -3,7 +3,7 @@
 // redrawn as its event stream reports progress; once cancelled or failed, what it finished —
 // the done runs with their best training cost — and their convergence.
 
-import { followEvents, get } from "../api.js";
+import { followEvents, getList } from "../api.js";
 import { fmt, h, label, tableBlock } from "../dom.js";
 import { COLORS, markSeries, plot } from "../charts.js";
 
@@ -60,7 +60,7 @@ export async function render(root, record, ctx, onState) {
       const wait = last + REFRESH_MS - Date.now();
       if (wait > 0) await new Promise((r) => setTimeout(r, wait));
       last = Date.now();
-      const runs = await get(`/api/studies/${id}/runs?history=true`, ctx);
+      const runs = await getList(`/api/studies/${id}/runs?history=true`, ctx);
       draw(chart, runs, filters);
       tableHost.replaceChildren(runsTable(runs, id));
       const done = runs.filter((r) => r.status === "done").length;

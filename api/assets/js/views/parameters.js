@@ -7,7 +7,7 @@
 // are flagged. The same view serves one study (its tab) and every study (`GET
 // /api/parameters`, filterable).
 
-import { get } from "../api.js";
+import { get, getList } from "../api.js";
 import { choiceForm, h, fmt, fmtParam, label, selectField, tableBlock } from "../dom.js";
 import { COLORS, plot } from "../charts.js";
 
@@ -28,7 +28,7 @@ const LOG = new Set(["sigma2_g", "sigma2_bg", "tau_g", "sigma2_a"]);
 
 /** The tab of one study. */
 export async function renderStudy(root, { id }, ctx) {
-  const [sets, trials] = await Promise.all([get(`/api/parameters?study=${id}`, ctx), get("/api/trials", ctx)]);
+  const [sets, trials] = await Promise.all([getList(`/api/parameters?study=${id}`, ctx), getList("/api/trials", ctx)]);
   root.append(
     h("p", { class: "lead" }, "The parameter sets the GA tuned on each optimisation start, per segment: summarised first, then every row. ⚑ marks a value on a bound of the search space."),
   );
@@ -38,10 +38,10 @@ export async function renderStudy(root, { id }, ctx) {
 /** Tuned parameters across studies, filtered by the service (filter, calibration, trial, study) and by segment here. */
 export async function renderAll(root, _match, ctx) {
   const q = ctx.query;
-  const trials = await get("/api/trials", ctx);
+  const trials = await getList("/api/trials", ctx);
   const query = new URLSearchParams();
   for (const key of ["filter", "calibration", "trial", "study"]) if (q.get(key)) query.set(key, q.get(key));
-  const sets = await get(`/api/parameters${query.size ? `?${query}` : ""}`, ctx);
+  const sets = await getList(`/api/parameters${query.size ? `?${query}` : ""}`, ctx);
   const segments = segmentsByTrial(trials);
   const segment = q.get("segment") || "";
   const calibrations = [...new Set(trials.flatMap((t) => (t.summary.calibrations || []).map((c) => c.name)))];

@@ -1,14 +1,14 @@
 // Studies: every study with its state and progress, kept live by each running study's event
 // stream, and the form that starts a new one.
 
-import { del, followEvents, get, post } from "../api.js";
+import { del, followEvents, get, getList, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge, tableBlock } from "../dom.js";
 
 const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
 
 export async function render(root, _match, ctx) {
-  const [list, trials] = await Promise.all([get("/api/studies", ctx), get("/api/trials", ctx)]);
+  const [list, trials] = await Promise.all([getList("/api/studies", ctx), getList("/api/trials", ctx)]);
   const trialNames = new Map(trials.map((t) => [t.id, t.name]));
   const tbody = h("tbody");
   const table = h(

@@ -6,14 +6,14 @@
 // reference). Recomputed by the service from the stored trial and parameters, one request per
 // filter (`GET /api/studies/{id}/traces`).
 
-import { get } from "../api.js";
+import { get, getList } from "../api.js";
 import { h, fmt, label, selectField } from "../dom.js";
 import { plot } from "../charts.js";
 
 const ESTIMATE_COLORS = ["#2563eb", "#dc2626", "#0891b2", "#db2777", "#ca8a04", "#4b5563", "#65a30d", "#c2410c"];
 
 export async function render(root, { id, record, config }, ctx) {
-  const trials = await get("/api/trials", ctx);
+  const trials = await getList("/api/trials", ctx);
   const q = ctx.query;
   // A multi-trial study traces one of its trials at a time.
   const trialId = Number(q.get("trial")) || record.trial_ids[0];

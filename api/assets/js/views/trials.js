@@ -2,11 +2,11 @@
 // their protocol group), and a form to submit a trial directory; the service validates it
 // exactly as `kftune validate` does and lists every problem when it refuses it.
 
-import { del, get, postForm } from "../api.js";
+import { del, getList, postForm } from "../api.js";
 import { errorBox, fmt, fmtTime, h, tableBlock } from "../dom.js";
 
 export async function render(root, _match, ctx) {
-  const list = await get("/api/trials", ctx);
+  const list = await getList("/api/trials", ctx);
   root.append(
     h("h1", {}, "Trials"),
     h("p", { class: "lead" }, "Every stored trial passed all of the import's checks (those kftune validate runs) when it was submitted; a refused trial leaves nothing stored."),
