@@ -24,6 +24,37 @@ pub struct StudyEvent {
     pub error: Option<String>,
 }
 
+/// Where an event is in its study's progress: generations done, GA runs done, stage
+/// (queued 0, running 1, finished 2). It only grows along a stream.
+pub type Sequence = (i64, i64, u8);
+
+impl StudyEvent {
+    pub fn sequence(&self) -> Sequence {
+        let stage = match self.state {
+            StudyState::Queued => 0,
+            StudyState::Running => 1,
+            _ => 2,
+        };
+        (self.progress.generations_done, self.progress.ga_runs_done, stage)
+    }
+
+    /// The event's SSE id, `GENERATIONS-RUNS-STAGE` (its [`Sequence`]): a client that
+    /// reconnects with it as `Last-Event-ID` is sent only what is newer.
+    pub fn id(&self) -> String {
+        let (g, r, s) = self.sequence();
+        format!("{g}-{r}-{s}")
+    }
+
+    /// The sequence an id names, if it is one.
+    pub fn parse_id(id: &str) -> Option<Sequence> {
+        let mut parts = id.trim().splitn(3, '-');
+        let g = parts.next()?.parse().ok()?;
+        let r = parts.next()?.parse().ok()?;
+        let s = parts.next()?.parse().ok()?;
+        Some((g, r, s))
+    }
+}
+
 /// The process-wide event hub.
 #[derive(Clone)]
 pub struct EventHub {

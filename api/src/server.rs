@@ -98,6 +98,8 @@ pub struct AppState {
     pub request_ids: Arc<crate::routes::RequestIds>,
     /// Turns true when the service shuts down (ends event streams).
     pub shutdown: watch::Receiver<bool>,
+    /// The parsed results of recently read completed studies.
+    pub(crate) results: Arc<crate::service::result_cache::ResultCache>,
 }
 
 /// Why the service did not start.
@@ -229,6 +231,7 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
         uploads: Arc::new(tokio::sync::Semaphore::new(config.max_uploads)),
         request_ids: Arc::new(crate::routes::RequestIds::new()),
         shutdown: shutdown_rx.clone(),
+        results: Arc::default(),
     };
     let app = crate::routes::router(state.clone());
     let server = tokio::spawn(crate::connections::serve(listener, app, config.connections, shutdown_rx.clone()));

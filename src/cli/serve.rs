@@ -57,6 +57,9 @@ pub struct ServeArgs {
     /// database do the work.
     #[arg(long)]
     pub no_worker: bool,
+    /// Log format on stderr: `text` (coloured only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t = super::LogFormat::Text)]
+    pub log_format: super::LogFormat,
 }
 
 pub(crate) fn parse_sync(s: &str) -> Result<SyncMode, String> {
@@ -68,13 +71,7 @@ pub(crate) fn parse_sync(s: &str) -> Result<SyncMode, String> {
 }
 
 pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,tower_http=info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    super::init_logs(args.log_format, "info,sqlx=warn,tower_http=info");
     if !(args.lease_seconds.is_finite() && args.lease_seconds >= 0.3) {
         anyhow::bail!("--lease-seconds must be at least 0.3, found {}", args.lease_seconds);
     }
@@ -103,8 +100,8 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
         println!("kftune serve listening on http://{}", handle.addr);
         use std::io::Write;
         std::io::stdout().flush().ok();
-        // On stderr, so that stdout keeps its one line for scripts.
-        eprintln!("dashboard: http://{}/  ·  API: http://{}/api/openapi.json", handle.addr, handle.addr);
+        // In the log (stderr), so that stdout keeps its one line for scripts.
+        tracing::info!(dashboard = %format!("http://{}/", handle.addr), api = %format!("http://{}/api/openapi.json", handle.addr), "serving");
         handle.run_until_signal().await.context("serving")?;
         anyhow::Ok(())
     })?;

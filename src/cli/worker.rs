@@ -30,6 +30,9 @@ pub struct WorkerArgs {
     /// same machine).
     #[arg(long)]
     pub worker_id: Option<String>,
+    /// Log format on stderr: `text` (coloured only on a terminal) or `json` (one object a line).
+    #[arg(long, value_enum, default_value_t = super::LogFormat::Text)]
+    pub log_format: super::LogFormat,
 }
 
 /// `HOST:DIR`, the default identity: stable across restarts in the same place.
@@ -67,13 +70,7 @@ fn lock_worker_id(id: &str) -> anyhow::Result<std::fs::File> {
 }
 
 pub fn run(args: WorkerArgs) -> anyhow::Result<ExitCode> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    super::init_logs(args.log_format, "info,sqlx=warn");
     if !(args.lease_seconds.is_finite() && args.lease_seconds >= 0.3) {
         anyhow::bail!("--lease-seconds must be at least 0.3, found {}", args.lease_seconds);
     }

@@ -2,7 +2,7 @@
 //! service the `Host` and `Origin` rules), the body limits, and the rewriting of any error
 //! response made outside the handlers into the one JSON error shape.
 //!
-//! Layers, outermost first: request id → JSON errors (logs an internal error's detail under
+//! Layers, outermost first: request id → gzip compression → JSON errors (logs an internal error's detail under
 //! the request id) → trace → host and origin check → token → body idle timeout → body limit.
 //!
 //! One module per resource: [`trials`], [`studies`] (status, events, cancel, results,
@@ -24,7 +24,9 @@ use axum::http::{Method, StatusCode, header};
 use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
+use serde::Deserialize;
 use subtle::ConstantTimeEq;
+use tower_http::compression::CompressionLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::timeout::RequestBodyTimeoutLayer;
 use tower_http::trace::TraceLayer;
@@ -101,6 +103,9 @@ pub fn router(state: AppState) -> Router {
             tracing::info_span!("request", method = %request.method(), path = %request.uri().path(), request_id = %id)
         }))
         .layer(middleware::from_fn_with_state(state.clone(), json_errors))
+        // gzip when the client accepts it; tower-http's default predicate leaves event
+        // streams (they must flush each event), images and bodies under 32 bytes alone.
+        .layer(CompressionLayer::new())
         .layer(middleware::from_fn_with_state(state.clone(), request_id))
         .with_state(state)
 }
@@ -258,6 +263,67 @@ fn internal_response(status: StatusCode, id: &str) -> Response {
 /// A resource id from the path; anything that is not one names no resource (404).
 pub fn parse_id(raw: &str, what: &str) -> Result<i64, ApiError> {
     raw.parse::<i64>().map_err(|_| ApiError::NotFound(format!("no {what} {raw:?}")))
+}
+
+/// Items of a list page when the request does not say.
+pub const DEFAULT_LIMIT: usize = 1000;
+/// The most items one page may ask for.
+pub const MAX_LIMIT: usize = 10_000;
+/// The largest offset (far beyond any list a service holds).
+pub const MAX_OFFSET: usize = 1_000_000_000;
+
+/// Pagination of a list endpoint. The answer stays a JSON array (this page of it);
+/// `X-Total-Count` says how long the whole list is, so the next page is at
+/// `offset + limit` while that is less than the total.
+#[derive(Debug, Default, Deserialize, utoipa::IntoParams)]
+#[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
+pub struct PageQuery {
+    /// Items per page, 1 to 10000 (default 1000).
+    #[param(minimum = 1, maximum = 10000)]
+    pub limit: Option<usize>,
+    /// Items skipped before the page, 0-based (default 0).
+    #[param(minimum = 0, maximum = 1000000000)]
+    pub offset: Option<usize>,
+}
+
+/// The page `limit` and `offset` ask for, or why they are out of bounds.
+pub(crate) fn page(limit: Option<usize>, offset: Option<usize>) -> Result<crate::service::Page, ApiError> {
+    let limit = limit.unwrap_or(DEFAULT_LIMIT);
+    if !(1..=MAX_LIMIT).contains(&limit) {
+        return Err(ApiError::BadRequest(format!(
+            "the query parameter limit must be between 1 and {MAX_LIMIT}, found {limit}"
+        )));
+    }
+    let offset = offset.unwrap_or(0);
+    if offset > MAX_OFFSET {
+        return Err(ApiError::BadRequest(format!(
+            "the query parameter offset must be at most {MAX_OFFSET}, found {offset}"
+        )));
+    }
+    Ok(crate::service::Page { limit, offset })
+}
+
+/// A list page as a JSON array, with the whole list's length in `X-Total-Count`.
+pub(crate) fn paged<T: serde::Serialize>(page: crate::service::Paged<T>) -> Response {
+    let mut response = axum::Json(page.items).into_response();
+    response.headers_mut().insert(TOTAL_COUNT, header::HeaderValue::from(page.total));
+    response
+}
+
+/// The header with the length of a whole paginated list.
+pub const TOTAL_COUNT: &str = "x-total-count";
+
+/// A list endpoint's query, or a 400 naming the parameter that does not parse.
+pub(crate) fn list_query<T>(
+    query: Result<axum::extract::Query<T>, axum::extract::rejection::QueryRejection>,
+) -> Result<T, ApiError> {
+    query.map(|q| q.0).map_err(|e| {
+        ApiError::BadRequest(format!(
+            "{} (the query parameters limit and offset take non-negative integers)",
+            e.body_text()
+        ))
+    })
 }
 
 /// The media type of a request (lower-case, without parameters), if it has one.

@@ -1,8 +1,8 @@
 //! `GET /api/parameters`: tuned parameters across completed studies, filtered by filter,
 //! calibration, trial, study and segment — what a controller designer copies out.
 
-use axum::Json;
 use axum::extract::{Query, State};
+use axum::response::Response;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
@@ -27,6 +27,12 @@ pub struct ParametersQuery {
     /// One segment: `values` then holds that segment's parameters (plus the filter-wide
     /// ones: the Markovian ζ and σ²e, a tuned p_θ).
     pub segment: Option<String>,
+    /// Parameter sets per page, 1 to 10000 (default 1000); `X-Total-Count` has how many match.
+    #[param(minimum = 1, maximum = 10000)]
+    pub limit: Option<usize>,
+    /// Parameter sets skipped before the page (default 0).
+    #[param(minimum = 0, maximum = 1000000000)]
+    pub offset: Option<usize>,
 }
 
 /// One tuned parameter set.
@@ -70,12 +76,15 @@ fn segment_values(values: &Value, i: usize) -> Value {
 /// Tuned parameters across completed studies.
 #[utoipa::path(get, path = "/api/parameters", tag = "parameters",
     params(ParametersQuery),
-    responses((status = 200, body = Vec<TunedParameters>), (status = 400, body = ErrorBody)))]
+    responses((status = 200, description = "This page of the matching parameter sets", body = Vec<TunedParameters>,
+            headers(("X-Total-Count" = usize, description = "How many parameter sets match"))),
+        (status = 400, body = ErrorBody)))]
 pub async fn list(
     State(state): State<AppState>,
     query: Result<Query<ParametersQuery>, axum::extract::rejection::QueryRejection>,
-) -> Result<Json<Vec<TunedParameters>>, ApiError> {
-    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+) -> Result<Response, ApiError> {
+    let q = super::list_query(query)?;
+    let page = super::page(q.limit, q.offset)?;
     let rows = state
         .store
         .parameters(&ParameterQuery {
@@ -111,5 +120,5 @@ pub async fn list(
             at_bounds,
         });
     }
-    Ok(Json(out))
+    Ok(super::paged(page.of(out)))
 }

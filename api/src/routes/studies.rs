@@ -12,10 +12,9 @@ use std::convert::Infallible;
 use axum::Json;
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Path, Query, Request, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
-use futures::Stream;
 use optimizer::filters::{FilterKind, Unreliable};
 use optimizer::protocol::Protocol;
 use optimizer::study::{Initialisation, Objective, StudyConfig, StudyOverrides, Trim};
@@ -26,7 +25,7 @@ use super::{body_error, media_type, parse_id};
 use crate::error::{ApiError, ErrorBody};
 use crate::events::StudyEvent;
 use crate::server::AppState;
-use crate::service::results::{self, CsvTable};
+use crate::service::results::{self, CsvTable, PartKind, ResultPart};
 use crate::service::studies::{self, Cancelled};
 use crate::service::traces::{self, TraceResponse, TraceSpec};
 use crate::store::{GaRunRecord, StudyRecord};
@@ -164,11 +163,15 @@ pub async fn create(State(state): State<AppState>, request: Request) -> Result<R
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, url)], Json(created)).into_response())
 }
 
-/// List studies.
+/// List studies, oldest first, a page at a time.
 #[utoipa::path(get, path = "/api/studies", tag = "studies",
-    responses((status = 200, description = "Every study, oldest first", body = Vec<StudyRecord>)))]
-pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<StudyRecord>>, ApiError> {
-    Ok(Json(studies::list(&state).await?))
+    params(super::PageQuery),
+    responses((status = 200, description = "This page of the studies, oldest first", body = Vec<StudyRecord>,
+            headers(("X-Total-Count" = usize, description = "How many studies there are"))),
+        (status = 400, description = "limit or offset out of bounds", body = ErrorBody)))]
+pub async fn list(State(state): State<AppState>, query: QueryResult<super::PageQuery>) -> Result<Response, ApiError> {
+    let q = super::list_query(query)?;
+    Ok(super::paged(studies::list(&state, super::page(q.limit, q.offset)?).await?))
 }
 
 /// A study's state (queued, running, completed, failed, cancelled) and progress.
@@ -215,24 +218,48 @@ pub async fn cancel(State(state): State<AppState>, Path(id): Path<String>) -> Re
 
 fn sse_event(event: &StudyEvent) -> Event {
     let name = if event.state.is_terminal() { event.state.as_str() } else { "progress" };
-    Event::default().event(name).json_data(event).unwrap_or_else(|_| Event::default().event(name))
+    Event::default().event(name).id(event.id()).json_data(event).unwrap_or_else(|_| Event::default().event(name))
+}
+
+/// The `Last-Event-ID` a reconnecting client sends: the id of the last event it received.
+fn last_event_id(headers: &HeaderMap) -> Result<Option<crate::events::Sequence>, ApiError> {
+    let Some(value) = headers.get("last-event-id") else { return Ok(None) };
+    let text = value.to_str().unwrap_or("").trim();
+    if text.is_empty() {
+        return Ok(None);
+    }
+    StudyEvent::parse_id(text).map(Some).ok_or_else(|| {
+        ApiError::BadRequest(format!(
+            "the Last-Event-ID header must be the id of an event this stream sent (GENERATIONS-RUNS-STAGE), found {text:?}"
+        ))
+    })
 }
 
 /// Live progress as server-sent events: `progress` events (data: study id, state, progress)
 /// while queued or running, then one `completed`, `failed` or `cancelled` event, after which
-/// the stream ends. The first event is the current status.
+/// the stream ends. The first event is the current status. Every event has an id that grows
+/// with progress; a client reconnecting with `Last-Event-ID` gets only newer events, and 204
+/// (no more to come: an EventSource stops reconnecting) when it already has the final one.
 #[utoipa::path(get, path = "/api/studies/{id}/events", tag = "studies",
-    params(("id" = i64, Path, description = "Study id")),
-    responses((status = 200, description = "text/event-stream: each event's `data` is a StudyEvent as JSON",
+    params(("id" = i64, Path, description = "Study id"),
+        ("Last-Event-ID" = Option<String>, Header, description = "The id of the last event received (`GENERATIONS-RUNS-STAGE`); only newer events are sent")),
+    responses((status = 200, description = "text/event-stream: each event's `data` is a StudyEvent as JSON, its `id` the progress sequence",
             content_type = "text/event-stream", body = super::openapi::StudyEventMessage),
+        (status = 204, description = "The client already has the study's final event"),
+        (status = 400, description = "Last-Event-ID is not an event id", body = ErrorBody),
         (status = 404, body = ErrorBody)))]
 pub async fn events(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Sse<impl Stream<Item = Result<Event, Infallible>>>, ApiError> {
-    let stream = studies::events(&state, parse_id(&id, "study")?).await?;
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let resume = last_event_id(&headers)?;
+    let Some(stream) = studies::events(&state, parse_id(&id, "study")?, resume).await? else {
+        return Ok(StatusCode::NO_CONTENT.into_response());
+    };
     use futures::StreamExt;
-    Ok(Sse::new(stream.map(|e| Ok(sse_event(&e)))).keep_alive(KeepAlive::default()))
+    let stream = stream.map(|e| Ok::<_, Infallible>(sse_event(&e)));
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()).into_response())
 }
 
 /// The whole result document, the same as `kftune tune --json` writes.
@@ -240,9 +267,40 @@ pub async fn events(
     params(("id" = i64, Path, description = "Study id")),
     responses((status = 200, description = "StudyResult", body = optimizer::study::StudyResult), (status = 404, body = ErrorBody),
         (status = 409, description = "Not completed", body = ErrorBody)))]
-pub async fn result(State(state): State<AppState>, Path(id): Path<String>) -> Result<Response, ApiError> {
-    let (_, json) = results::document(&state, parse_id(&id, "study")?).await?;
-    Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response())
+pub async fn result(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let part = results::part(&state, parse_id(&id, "study")?, PartKind::Document).await?;
+    Ok(conditional(&headers, part, "application/json"))
+}
+
+/// Cache-Control of a completed study's result parts: they never change while the study
+/// exists, but it can be deleted, so a cache revalidates (a 304 carries no body).
+const IMMUTABLE_WHILE_IT_EXISTS: &str = "private, no-cache";
+
+/// The answer to a request for `part`: 304 when `If-None-Match` names its ETag, else the
+/// bytes; either way with the ETag and, for a completed study, `Cache-Control`.
+fn conditional(headers: &HeaderMap, part: ResultPart, content_type: &'static str) -> Response {
+    let cache_control = if part.immutable { IMMUTABLE_WHILE_IT_EXISTS } else { "no-store" };
+    let etag = HeaderValue::from_str(&part.etag).ok();
+    let matches = headers.get_all(header::IF_NONE_MATCH).iter().filter_map(|v| v.to_str().ok()).any(|v| {
+        v.split(',')
+            .map(str::trim)
+            .any(|t| t == "*" || t.trim_start_matches("W/") == part.etag.trim_start_matches("W/"))
+    });
+    let mut response = if matches {
+        StatusCode::NOT_MODIFIED.into_response()
+    } else {
+        ([(header::CONTENT_TYPE, content_type)], part.body).into_response()
+    };
+    let h = response.headers_mut();
+    h.insert(header::CACHE_CONTROL, HeaderValue::from_static(cache_control));
+    if let Some(etag) = etag {
+        h.insert(header::ETAG, etag);
+    }
+    response
 }
 
 /// The form of a result part: JSON (default) or CSV.
@@ -269,18 +327,20 @@ type QueryResult<T> = Result<Query<T>, axum::extract::rejection::QueryRejection>
 async fn part(
     state: &AppState,
     id: &str,
+    headers: &HeaderMap,
     format: Option<Format>,
-    fields: &[&str],
+    fields: &'static [&'static str],
     table: CsvTable,
 ) -> Result<Response, ApiError> {
     let id = parse_id(id, "study")?;
-    match format.unwrap_or_default() {
-        Format::Json => Ok(Json(results::fields(state, id, fields).await?).into_response()),
-        Format::Csv => {
-            let bytes = results::csv_table(state, id, table).await?;
-            Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], bytes).into_response())
+    Ok(match format.unwrap_or_default() {
+        Format::Json => {
+            conditional(headers, results::part(state, id, PartKind::Fields(fields)).await?, "application/json")
         }
-    }
+        Format::Csv => {
+            conditional(headers, results::part(state, id, PartKind::Csv(table)).await?, "text/csv; charset=utf-8")
+        }
+    })
 }
 
 /// Tuned parameters: `{parameters: [ParameterSet]}` (filter, calibration, start,
@@ -294,10 +354,11 @@ async fn part(
 pub async fn parameters(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
     query: QueryResult<FormatQuery>,
 ) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, q.format, &["parameters"], CsvTable::Parameters).await
+    part(&state, &id, &headers, q.format, &["parameters"], CsvTable::Parameters).await
 }
 
 /// Which table `GET /api/studies/{id}/results?format=csv` returns.
@@ -330,6 +391,7 @@ pub struct ResultsQuery {
 pub async fn results(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
     query: QueryResult<ResultsQuery>,
 ) -> Result<Response, ApiError> {
     let Query(query) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
@@ -340,7 +402,7 @@ pub async fn results(
         ResultsTable::Evaluations => CsvTable::Evaluations,
         ResultsTable::Baselines => CsvTable::Baselines,
     };
-    part(&state, &id, Some(format), &["results", "table1"], table).await
+    part(&state, &id, &headers, Some(format), &["results", "table1"], table).await
 }
 
 /// Every validation evaluation: `{evaluations: [EvaluationRecord], baselines: [BaselineRecord]}`
@@ -354,10 +416,11 @@ pub async fn results(
 pub async fn evaluations(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
     query: QueryResult<FormatQuery>,
 ) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, q.format, &["evaluations", "baselines"], CsvTable::Evaluations).await
+    part(&state, &id, &headers, q.format, &["evaluations", "baselines"], CsvTable::Evaluations).await
 }
 
 /// The repeated-measures ANOVA: `{statistics: StudyStatistics}` — or, with `?format=csv`, the
@@ -371,10 +434,11 @@ pub async fn evaluations(
 pub async fn statistics(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
     query: QueryResult<FormatQuery>,
 ) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, q.format, &["statistics"], CsvTable::Statistics).await
+    part(&state, &id, &headers, q.format, &["statistics"], CsvTable::Statistics).await
 }
 
 /// GA convergence (best and mean cost per generation of every run): `{convergence: [...]}` —
@@ -387,10 +451,11 @@ pub async fn statistics(
 pub async fn convergence(
     State(state): State<AppState>,
     Path(id): Path<String>,
+    headers: HeaderMap,
     query: QueryResult<FormatQuery>,
 ) -> Result<Response, ApiError> {
     let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, q.format, &["convergence"], CsvTable::Convergence).await
+    part(&state, &id, &headers, q.format, &["convergence"], CsvTable::Convergence).await
 }
 
 /// Which window a trace covers.

@@ -185,11 +185,18 @@ pub async fn create(State(state): State<AppState>, request: Request) -> Result<R
     Ok((StatusCode::CREATED, [(header::LOCATION, location)], Json(record)).into_response())
 }
 
-/// List trials.
+/// List trials, oldest first, a page at a time.
 #[utoipa::path(get, path = "/api/trials", tag = "trials",
-    responses((status = 200, description = "Every stored trial, oldest first", body = Vec<TrialRecord>)))]
-pub async fn list(State(state): State<AppState>) -> Result<Json<Vec<TrialRecord>>, ApiError> {
-    Ok(Json(trials::list(&state).await?))
+    params(super::PageQuery),
+    responses((status = 200, description = "This page of the stored trials, oldest first", body = Vec<TrialRecord>,
+            headers(("X-Total-Count" = usize, description = "How many trials there are"))),
+        (status = 400, description = "limit or offset out of bounds", body = crate::error::ErrorBody)))]
+pub async fn list(
+    State(state): State<AppState>,
+    query: Result<axum::extract::Query<super::PageQuery>, axum::extract::rejection::QueryRejection>,
+) -> Result<Response, ApiError> {
+    let q = super::list_query(query)?;
+    Ok(super::paged(trials::list(&state, super::page(q.limit, q.offset)?).await?))
 }
 
 /// One trial's summary.

@@ -1,6 +1,7 @@
 //! The parts of a completed study's stored result: the whole document, chosen top-level
 //! fields, and the CSV tables. The result is the CLI's `StudyResult`, stored once when the
-//! study completes; nothing here recomputes it.
+//! study completes; nothing here recomputes it, and a completed study's result is parsed and
+//! each answer rendered once ([`super::result_cache`]).
 
 use optimizer::filters::FilterKind;
 use optimizer::study::result::ConvergenceRecord;
@@ -10,30 +11,96 @@ use optimizer::study::{
 };
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use std::sync::Arc;
 
+use axum::body::Bytes;
+
+use super::result_cache::ParsedResult;
 use crate::error::ApiError;
 use crate::server::AppState;
-use crate::store::StudyRecord;
+use crate::store::{StudyRecord, StudyState};
 
-/// The stored result (JSON) of completed study `id` (409 while it is not completed).
-pub(crate) async fn document(state: &AppState, id: i64) -> Result<(StudyRecord, String), ApiError> {
+/// The parsed result of study `id` (409 while it has none): from the cache when the study is
+/// completed and was read before, else read from the store and parsed once, off the async
+/// threads.
+pub(crate) async fn parsed(state: &AppState, id: i64) -> Result<(StudyRecord, Arc<ParsedResult>), ApiError> {
     let study = super::studies::get(state, id).await?;
-    match state.store.study_result(study.id).await? {
-        Some(json) => Ok((study, json)),
-        None => Err(ApiError::Conflict(format!(
+    let completed = study.state == StudyState::Completed;
+    if completed && let Some(parsed) = state.results.get(study.id, study.created_at) {
+        return Ok((study, parsed));
+    }
+    let Some(json) = state.store.study_result(study.id).await? else {
+        return Err(ApiError::Conflict(format!(
             "study {} is {}; results exist once it is completed",
             study.id,
             study.state.as_str()
-        ))),
+        )));
+    };
+    let parsed = tokio::task::spawn_blocking(move || ParsedResult::parse(json))
+        .await
+        .map_err(|e| ApiError::Internal(format!("reading the result panicked: {e}")))?
+        .map_err(ApiError::Internal)?;
+    let parsed = Arc::new(parsed);
+    if completed {
+        state.results.insert(study.id, study.created_at, Arc::clone(&parsed));
     }
+    Ok((study, parsed))
 }
 
-/// The top-level `fields` of the result of study `id`, as one object.
-pub(crate) async fn fields(state: &AppState, id: i64, fields: &[&str]) -> Result<Value, ApiError> {
-    let (_, json) = document(state, id).await?;
-    let value: Value = serde_json::from_str(&json)
-        .map_err(|e| ApiError::Internal(format!("the stored result does not parse: {e}")))?;
-    Ok(Value::Object(fields.iter().map(|f| (f.to_string(), value.get(*f).cloned().unwrap_or(Value::Null))).collect()))
+/// What of a result is asked for.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum PartKind {
+    /// The whole document.
+    Document,
+    /// These top-level fields, as one JSON object.
+    Fields(&'static [&'static str]),
+    /// One table as CSV.
+    Csv(CsvTable),
+}
+
+/// One answer about a study's result: its bytes, an entity tag naming exactly these bytes,
+/// and whether they can be cached (the study is completed: they never change while it exists).
+pub(crate) struct ResultPart {
+    pub body: Bytes,
+    pub etag: String,
+    pub immutable: bool,
+}
+
+/// The `kind` part of the result of study `id`, rendered once per completed study.
+pub(crate) async fn part(state: &AppState, id: i64, kind: PartKind) -> Result<ResultPart, ApiError> {
+    let (study, parsed) = parsed(state, id).await?;
+    let (name, body) = match kind {
+        PartKind::Document => ("document".to_string(), parsed.json.clone()),
+        PartKind::Fields(fields) => {
+            let name = format!("json-{}", fields.join("-"));
+            let body = parsed.rendered(&name, |p| {
+                let object: serde_json::Map<String, Value> =
+                    fields.iter().map(|f| (f.to_string(), p.top.get(*f).cloned().unwrap_or(Value::Null))).collect();
+                serde_json::to_vec(&object).map_err(|e| format!("writing JSON: {e}"))
+            });
+            (name, body.map_err(ApiError::Internal)?)
+        }
+        PartKind::Csv(table) => {
+            let name = format!("csv-{table:?}").to_ascii_lowercase();
+            let parsed_ref = Arc::clone(&parsed);
+            // A large table takes a while to write: off the async threads (once).
+            let body = tokio::task::spawn_blocking(move || {
+                parsed_ref.rendered(&name.clone(), |p| {
+                    let parts = p.parts.as_ref().map_err(Clone::clone)?;
+                    csv_table(parts, table).map_err(|e| e.to_string())
+                })
+            })
+            .await
+            .map_err(|e| ApiError::Internal(format!("writing CSV panicked: {e}")))?
+            .map_err(ApiError::Internal)?;
+            (format!("csv-{table:?}").to_ascii_lowercase(), body)
+        }
+    };
+    Ok(ResultPart {
+        body,
+        etag: format!("W/\"s{}-{}-{name}\"", study.id, parsed.tag),
+        immutable: study.state == StudyState::Completed,
+    })
 }
 
 /// The parts of a stored result the CSV and trace endpoints read, typed. Reading only these
@@ -58,15 +125,6 @@ pub(crate) struct StatisticsSettings {
     pub filters: Vec<FilterKind>,
 }
 
-pub(crate) async fn parts(state: &AppState, id: i64) -> Result<(StudyRecord, ResultParts), ApiError> {
-    let (study, json) = document(state, id).await?;
-    let parts = tokio::task::spawn_blocking(move || serde_json::from_str::<ResultParts>(&json))
-        .await
-        .map_err(|e| ApiError::Internal(format!("reading the result panicked: {e}")))?
-        .map_err(|e| ApiError::Internal(format!("the stored result does not parse: {e}")))?;
-    Ok((study, parts))
-}
-
 /// The tables of a result that have a CSV form.
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum CsvTable {
@@ -78,10 +136,9 @@ pub(crate) enum CsvTable {
     Statistics,
 }
 
-/// One table of the result of study `id` as CSV: tidy, one row per value, every row naming
+/// One table of a result as CSV: tidy, one row per value, every row naming
 /// its trial, filter, calibration and the calibration's protocol `group`.
-pub(crate) async fn csv_table(state: &AppState, id: i64, table: CsvTable) -> Result<Vec<u8>, ApiError> {
-    let (_, result) = parts(state, id).await?;
+fn csv_table(result: &ResultParts, table: CsvTable) -> Result<Vec<u8>, ApiError> {
     match table {
         CsvTable::Results => to_csv(&result.results),
         CsvTable::Evaluations => to_csv(&evaluation_rows(&result)),

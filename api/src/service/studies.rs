@@ -65,8 +65,9 @@ pub(crate) async fn create(
     Ok(study)
 }
 
-pub(crate) async fn list(state: &AppState) -> Result<Vec<StudyRecord>, ApiError> {
-    Ok(state.store.list_studies().await?)
+/// Page `page` of the list, oldest first.
+pub(crate) async fn list(state: &AppState, page: super::Page) -> Result<super::Paged<StudyRecord>, ApiError> {
+    Ok(page.of(state.store.list_studies().await?))
 }
 
 pub(crate) async fn get(state: &AppState, id: i64) -> Result<StudyRecord, ApiError> {
@@ -112,6 +113,7 @@ pub(crate) async fn cancel(state: &AppState, id: i64) -> Result<Cancelled, ApiEr
 pub(crate) async fn delete(state: &AppState, id: i64) -> Result<(), ApiError> {
     state.jobs.cancel_local(id);
     if state.store.delete_study(id).await? {
+        state.results.forget(id);
         tracing::info!(study_id = id, "study deleted");
         Ok(())
     } else {
@@ -161,9 +163,10 @@ impl EventStream {
             if self.last.as_ref() == Some(&event) {
                 continue;
             }
-            // Events from the database and the channel can interleave: never go backwards.
+            // Events from the database and the channel can interleave: never go backwards (nor
+            // repeat an event id).
             if let Some(last) = &self.last
-                && (last.state.is_terminal() || event.progress.generations_done < last.progress.generations_done)
+                && (last.state.is_terminal() || event.sequence() <= last.sequence())
             {
                 continue;
             }
@@ -175,12 +178,22 @@ impl EventStream {
 }
 
 /// The events of study `id`: its current status first, then every change until it reaches
-/// a terminal state (or the service shuts down, or the study is deleted).
-pub(crate) async fn events(state: &AppState, id: i64) -> Result<impl Stream<Item = StudyEvent> + use<>, ApiError> {
+/// a terminal state (or the service shuts down, or the study is deleted). After `resume`
+/// (the `Last-Event-ID` of a reconnecting client) only newer events are sent; `None` when
+/// there is nothing newer to wait for (the client has the study's final event).
+pub(crate) async fn events(
+    state: &AppState,
+    id: i64,
+    resume: Option<crate::events::Sequence>,
+) -> Result<Option<impl Stream<Item = StudyEvent> + use<>>, ApiError> {
     // Subscribe before reading the snapshot, so nothing between the two is missed.
     let receiver = state.events.subscribe();
     let study = get(state, id).await?;
     let first = event_of(&study);
+    let seen = move |e: &StudyEvent| resume.is_some_and(|r| e.sequence() <= r);
+    if first.state.is_terminal() && seen(&first) {
+        return Ok(None);
+    }
     let mut poll = tokio::time::interval(EVENT_POLL);
     poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let stream = EventStream {
@@ -192,11 +205,11 @@ pub(crate) async fn events(state: &AppState, id: i64) -> Result<impl Stream<Item
         last: Some(first.clone()),
         state: state.clone(),
     };
-    let head = futures::stream::once(async move { first });
+    let head = futures::stream::iter((!seen(&first)).then_some(first));
     let tail = futures::stream::unfold(stream, |mut s| async move {
         let event = s.next().await?;
         Some((event, s))
     });
     use futures::StreamExt;
-    Ok(head.chain(tail))
+    Ok(Some(head.chain(tail.filter(move |e| std::future::ready(!seen(e))))))
 }

@@ -71,7 +71,8 @@ pub struct TraceResponse {
 
 /// Trace `spec` for completed study `id`.
 pub(crate) async fn trace_study(state: &AppState, id: i64, spec: TraceSpec) -> Result<TraceResponse, ApiError> {
-    let (study, result) = super::results::parts(state, id).await?;
+    let (study, parsed) = super::results::parsed(state, id).await?;
+    let result = parsed.parts.as_ref().map_err(|e| ApiError::Internal(e.clone()))?;
     let position = match spec.trial {
         None => 0,
         Some(t) => study
@@ -99,7 +100,7 @@ pub(crate) async fn trace_study(state: &AppState, id: i64, spec: TraceSpec) -> R
             ))
         })?;
     let trials = super::trials::load(state, &[trial_id]).await?;
-    let mut config = result.config;
+    let mut config = result.config.clone();
     config.calibrations = vec![spec.calibration.clone()];
     config.filters = vec![spec.filter];
     // The statistics settings name the study's filters; a trace computes no statistics.

@@ -82,8 +82,9 @@ pub(crate) async fn create(state: &AppState, submission: Submission) -> Result<T
     Ok(record)
 }
 
-pub(crate) async fn list(state: &AppState) -> Result<Vec<TrialRecord>, ApiError> {
-    Ok(state.store.list_trials().await?)
+/// Page `page` of the list, oldest first.
+pub(crate) async fn list(state: &AppState, page: super::Page) -> Result<super::Paged<TrialRecord>, ApiError> {
+    Ok(page.of(state.store.list_trials().await?))
 }
 
 pub(crate) async fn get(state: &AppState, id: i64) -> Result<TrialRecord, ApiError> {
