@@ -2,8 +2,9 @@
 //!
 //! The job runner publishes a [`StudyEvent`] after every persisted generation, finished GA
 //! run and state change. Subscribers that fall behind skip events (a later event carries
-//! the full progress, so nothing is lost but intermediate counts); the SSE handler also
-//! polls the database, so it sees studies run by another process too.
+//! the full progress, so nothing is lost but intermediate counts). Runs other processes
+//! compute reach this channel through [`relay`] on PostgreSQL (LISTEN/NOTIFY); on SQLite the
+//! SSE handler's own polling of the database sees them.
 
 use serde::{Deserialize, Serialize};
 use tokio::sync::broadcast;
@@ -44,5 +45,39 @@ impl EventHub {
 
     pub fn subscribe(&self) -> broadcast::Receiver<StudyEvent> {
         self.sender.subscribe()
+    }
+}
+
+/// How long changes announced by other processes are gathered before each changed study is
+/// read once and published (a busy study announces every generation of every run).
+const RELAY_BATCH: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Publish, in this process, the changes other processes announce (`changes`: study ids from
+/// the store's feed, PostgreSQL's LISTEN/NOTIFY), so that this process's SSE streams show
+/// runs computed elsewhere as they happen. Ends when the feed or `shutdown` does.
+pub(crate) async fn relay(
+    store: std::sync::Arc<dyn crate::store::Store>,
+    events: EventHub,
+    mut changes: tokio::sync::mpsc::UnboundedReceiver<i64>,
+    mut shutdown: tokio::sync::watch::Receiver<bool>,
+) {
+    loop {
+        let first = tokio::select! {
+            id = changes.recv() => match id {
+                Some(id) => id,
+                None => return,
+            },
+            _ = shutdown.changed() => return,
+        };
+        tokio::time::sleep(RELAY_BATCH).await;
+        let mut ids = vec![first];
+        while let Ok(id) = changes.try_recv() {
+            if !ids.contains(&id) {
+                ids.push(id);
+            }
+        }
+        for id in ids {
+            crate::jobs::publish_study(store.as_ref(), &events, id, None).await;
+        }
     }
 }

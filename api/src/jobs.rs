@@ -1,29 +1,35 @@
-//! Studies as durable jobs.
+//! Studies as durable jobs, claimed unit by unit.
 //!
-//! A [`JobRunner`] (one per process) claims a queued study — or one whose lease expired
-//! because its worker died — from the `jobs` table, renews the lease by heartbeat, and runs
-//! the study's unfinished GA runs on a dedicated rayon pool (never on the async runtime).
+//! A study's units of work are its GA runs and, once every run is done, its assembly
+//! (validation, Table 1, statistics). A [`JobRunner`] (one per process) keeps up to
+//! [`JobRunner::slots`] claims at once: it claims a free unit ([`Store::claim_work`]: an
+//! assembly first, else a run of the study with the fewest runs in flight, so a small study
+//! submitted after a large one is not stuck behind it), renews each claim's lease by its own
+//! heartbeat, and runs the GA on a dedicated rayon pool (never on the async runtime). Many
+//! runners — threads, processes, machines — share the studies of one database this way.
 //!
-//! Durability: after every generation of every GA run, the observer writes the whole
-//! `GaState` and the study's progress in one transaction and *waits for the commit* before
-//! the GA computes the next generation, so a crash loses at most the generation in flight.
-//! A finished run's result is written the same way and is never recomputed. When a worker
-//! claims a study again (restart, or another worker after the lease expired), runs that are
-//! done are read back, runs with a saved state resume from it (the GA resumes exactly), and
-//! runs never started start fresh from their seed-derived stream — so the study finishes
-//! with exactly the numbers of an uninterrupted run. When every run is done the study is
-//! assembled (validation, Table 1, statistics) and stored with its result.
+//! Durability: after every generation of a GA run, the observer hands the whole `GaState` to
+//! the runner's one writer, which commits every state queued meanwhile in one transaction
+//! (group commit), and *waits for the commit* before the GA computes the next generation,
+//! so a crash loses at most the generation in flight. A finished run's result is written the
+//! same way and is never recomputed. A run claimed again (restart, or another worker after
+//! the lease expired) resumes from its saved state (the GA resumes exactly) or starts fresh
+//! from its seed-derived stream — so the study finishes with exactly the numbers of an
+//! uninterrupted run, whichever workers ran which runs. The assembly is a pure function of
+//! the runs' results, so an assembly interrupted and claimed again gives the same result;
+//! its completion is fenced and removes the study from the queue, so it is recorded once.
 //!
 //! Storage failures (a full disk, an I/O error) are taken to be transient: the worker gives
-//! the job back, to be claimed again after a backoff ([`retry_delay`]), and resumes from
-//! the last saved generation; after [`MAX_STORAGE_RETRIES`] retries in a row the study
-//! fails. A problem with the study itself (its stored documents, its set-up) fails it at once.
+//! the unit back, claimable again after a backoff ([`retry_delay`]), and it resumes from the
+//! last saved generation; after [`MAX_STORAGE_RETRIES`] retries of the study's units the
+//! study fails. A problem with the study itself (its stored documents, its set-up) fails it
+//! at once.
 //!
-//! Stopping: a user's cancel, a lost lease and a shutdown all set the GA's `Cancellation`,
-//! which stops each run at the end of the generation in flight (whose state is saved).
-//! Then a cancelled study is marked `cancelled`; on shutdown the lease is released so the
-//! next start picks the study up at once; a worker that lost its lease writes nothing more
-//! (every job-side write is fenced by the lease).
+//! Stopping: a user's cancel, a lost lease and a shutdown all set the claim's
+//! `Cancellation`, which stops its GA at the end of the generation in flight (whose state is
+//! saved). Then the claim is given back: the study is `cancelled` once none of its units is
+//! in flight any more (the store settles it), `queued` after a shutdown; a worker that lost
+//! its lease writes nothing more (every job-side write is fenced by its claim's token).
 
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
@@ -34,21 +40,20 @@ use std::time::Duration;
 use optimizer::ga::{Cancellation, Control, GaState};
 use optimizer::study::{GaRunResult, GaRunSpec, Study, StudyConfig, StudyResult};
 use optimizer::trial::Trial;
-use rayon::prelude::*;
-use tokio::sync::{Notify, watch};
+use tokio::sync::{Notify, OnceCell, Semaphore, watch};
 
 use crate::events::{EventHub, StudyEvent};
 use crate::now_ms;
 use crate::store::{
-    ClaimedJob, Fenced, GenerationSave, Heartbeat, JobEnd, ParameterRow, Progress, RunStatus, Store, StoreError,
-    StudyState,
+    Claim, ClaimedWork, Fenced, GaRunRecord, GenerationSave, Heartbeat, JobEnd, ParameterRow, RunStatus, Store,
+    StoreError, Unit,
 };
 
 /// Timing of leases and polling.
 #[derive(Clone, Copy, Debug)]
 pub struct JobTiming {
-    /// How long a claim lasts without a heartbeat (30 s by default). A study whose worker
-    /// died is picked up by another worker (or the restarted one) after this.
+    /// How long a claim lasts without a heartbeat (30 s by default). A unit whose worker
+    /// died is picked up by another worker after this (by the restarted one at once).
     pub lease: Duration,
     /// How often a worker renews its lease (a third of the lease by default).
     pub heartbeat: Duration,
@@ -68,7 +73,7 @@ impl Default for JobTiming {
     }
 }
 
-/// Why the GA runs of a job were told to stop.
+/// Why the work on a claim was told to stop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(u8)]
 enum StopCause {
@@ -79,7 +84,7 @@ enum StopCause {
     Failure = 4,
 }
 
-/// The stop switch of one job: the GA's cancellation token plus the first cause.
+/// The stop switch of one claim: the GA's cancellation token plus the first cause.
 #[derive(Clone)]
 struct RunControl {
     cancel: Cancellation,
@@ -108,15 +113,17 @@ impl RunControl {
     }
 }
 
-/// How computing a job ended.
+/// How working on a claim ended.
 enum Computed {
+    /// The GA run's result is stored (or another worker's claim has it now).
+    RunDone,
     /// The StudyResult as JSON, and the parameter rows.
-    Result(String, Vec<ParameterRow>),
+    Assembled(String, Vec<ParameterRow>),
     Stopped,
     Failed(JobError),
 }
 
-/// Why a job could not be computed.
+/// Why a unit of work could not be done.
 #[derive(Debug)]
 enum JobError {
     /// The study itself cannot be run (its stored documents, its set-up, a panic): it fails.
@@ -131,29 +138,26 @@ impl From<String> for JobError {
     }
 }
 
-/// How one GA run ended.
-enum RunOutcome {
-    Done(Box<GaRunResult>),
-    Stopped,
-    Failed(JobError),
-}
-
-/// How often a job is given back after a storage failure before its study fails.
+/// How often a study's units are given back after a storage failure before it fails.
 pub const MAX_STORAGE_RETRIES: i64 = 5;
 
-/// The wait before retry `retries + 1` of a job: 2 s, doubling, at most 60 s.
+/// The wait before retry `retries + 1`: 2 s, doubling, at most 60 s.
 pub fn retry_delay(retries: i64) -> Duration {
     Duration::from_secs(2u64.saturating_mul(1 << retries.clamp(0, 5)).min(60))
 }
 
-/// GA threads per worker thread asked for. A GA thread waits for its generation's commit
-/// (a disk flush, 1–4 ms here) before it computes the next, so with only one thread per core
-/// the cores would idle through every flush; with several, other runs compute meanwhile and
-/// their saves share the next flush (see [`GenerationWriter`]). Results do not depend on it.
+/// GA threads per worker thread asked for, and claims held at once per worker thread. A GA
+/// thread waits for its generation's commit (a disk flush, 1–4 ms here) before it computes
+/// the next, so with only one thread per core the cores would idle through every flush;
+/// with several, other runs compute meanwhile and their saves share the next flush (see
+/// [`GenerationWriter`]). Results do not depend on it.
 pub const GA_THREADS_PER_WORKER: usize = 4;
 
 /// Numbers the runners of this process, for their default ids.
 static RUNNER_SEQ: AtomicU64 = AtomicU64::new(0);
+
+/// Set-up studies kept beyond those in use (preparing a study's inputs costs a little).
+const SPARE_STUDIES: usize = 4;
 
 /// The worker of one process.
 pub struct JobRunner {
@@ -165,12 +169,15 @@ pub struct JobRunner {
     worker_id: String,
     timing: JobTiming,
     wake: Notify,
-    /// Stop switches of the jobs this process runs, for an immediate in-process cancel.
-    running: Mutex<HashMap<i64, RunControl>>,
+    /// Stop switches of the claims this process works on, by (study, unit index), for an
+    /// immediate in-process cancel.
+    running: Mutex<HashMap<(i64, i64), RunControl>>,
+    /// Studies set up (inputs prepared), shared by the claims of one study.
+    studies: Mutex<HashMap<i64, Arc<OnceCell<Arc<Study>>>>>,
 }
 
 impl JobRunner {
-    /// A runner whose GA runs use a pool of `threads` threads.
+    /// A runner whose GA runs use a pool of `threads` × [`GA_THREADS_PER_WORKER`] threads.
     pub fn new(store: Arc<dyn Store>, events: EventHub, threads: usize, timing: JobTiming) -> std::io::Result<Self> {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads.max(1) * GA_THREADS_PER_WORKER)
@@ -193,11 +200,12 @@ impl JobRunner {
             timing,
             wake: Notify::new(),
             running: Mutex::new(HashMap::new()),
+            studies: Mutex::new(HashMap::new()),
         })
     }
 
     /// Run under a stable identity (`kftune worker --worker-id`): a restarted worker then
-    /// takes back at once the study it held when it died. One process per id at a time.
+    /// takes back at once the claims it held when it died. One process per id at a time.
     pub fn with_worker_id(mut self, id: impl Into<String>) -> Self {
         self.worker_id = id.into();
         self
@@ -207,76 +215,129 @@ impl JobRunner {
         &self.worker_id
     }
 
-    /// The worker threads asked for (`--workers`).
+    /// The worker threads asked for (`--workers`, `--threads`).
     pub fn threads(&self) -> usize {
         self.threads
     }
 
-    /// A study was queued: look for work now rather than at the next poll.
+    /// How many claims this runner works on at once (as many as its pool has threads).
+    pub fn slots(&self) -> usize {
+        self.threads * GA_THREADS_PER_WORKER
+    }
+
+    /// Work was queued or freed: look for it now rather than at the next poll.
     pub fn wake(&self) {
         self.wake.notify_one();
     }
 
-    /// Stop a study this process is running at the end of its generation in flight.
-    /// Returns whether this process runs it (otherwise its worker learns at its heartbeat).
+    /// Stop the work on a study this process does at the end of its generations in flight.
+    /// Returns whether this process works on it (otherwise its workers learn at their
+    /// heartbeats).
     pub fn cancel_local(&self, study_id: i64) -> bool {
-        let running = self.running.lock().expect("the running-jobs lock is never poisoned");
-        match running.get(&study_id) {
-            Some(control) => {
+        let running = self.running.lock().expect("the running-claims lock is never poisoned");
+        let mut found = false;
+        for ((study, _), control) in running.iter() {
+            if *study == study_id {
                 control.stop(StopCause::UserCancel);
-                true
+                found = true;
             }
-            None => false,
         }
+        found
     }
 
-    /// Claim and run jobs until `shutdown` turns true.
+    /// Claim and work until `shutdown` turns true; then wait for the claims in flight to
+    /// stop and be given back.
     pub async fn run(self: Arc<Self>, mut shutdown: watch::Receiver<bool>) {
-        tracing::info!(worker = %self.worker_id, threads = self.threads(), "job runner started");
+        tracing::info!(worker = %self.worker_id, threads = self.threads(), slots = self.slots(), "job runner started");
+        let writer = Arc::new(GenerationWriter::start(Arc::clone(&self.store), self.events.clone()));
+        let slots = Arc::new(Semaphore::new(self.slots()));
+        let mut tasks = tokio::task::JoinSet::new();
+        let lease_ms = self.timing.lease.as_millis() as i64;
+        // What this worker held when it died (a stable --worker-id): taken back at once.
+        match self.store.take_back(&self.worker_id, now_ms(), lease_ms).await {
+            Ok(works) => {
+                for work in works {
+                    match Arc::clone(&slots).try_acquire_owned() {
+                        Ok(permit) => {
+                            tracing::info!(study_id = work.claim.study_id, unit = ?work.claim.unit, "claim taken back");
+                            let runner = Arc::clone(&self);
+                            tasks.spawn(runner.work_on(work, shutdown.clone(), Arc::clone(&writer), permit));
+                        }
+                        Err(_) => {
+                            if let Err(e) = self.store.release(&work.claim, now_ms()).await {
+                                tracing::warn!(error = %e, "giving back a claim failed");
+                            }
+                        }
+                    }
+                }
+            }
+            Err(e) => tracing::error!(error = %e, "taking back this worker's claims failed"),
+        }
         loop {
             if *shutdown.borrow() {
                 break;
             }
-            match self.store.claim_job(&self.worker_id, now_ms(), self.timing.lease.as_millis() as i64).await {
-                Ok(Some(job)) => self.run_job(job, shutdown.clone()).await,
+            let permit = tokio::select! {
+                permit = Arc::clone(&slots).acquire_owned() => permit.expect("the slots are never closed"),
+                changed = shutdown.changed() => {
+                    if changed.is_err() {
+                        break; // the service is gone
+                    }
+                    continue;
+                }
+            };
+            while tasks.try_join_next().is_some() {}
+            match self.store.claim_work(&self.worker_id, now_ms(), lease_ms).await {
+                Ok(Some(work)) => {
+                    let runner = Arc::clone(&self);
+                    tasks.spawn(runner.work_on(work, shutdown.clone(), Arc::clone(&writer), permit));
+                }
                 Ok(None) => {
+                    drop(permit);
                     tokio::select! {
                         _ = self.wake.notified() => {}
                         _ = tokio::time::sleep(self.timing.poll) => {}
                         changed = shutdown.changed() => {
                             if changed.is_err() {
-                                break; // the service is gone
+                                break;
                             }
                         }
                     }
                 }
                 Err(e) => {
-                    tracing::error!(error = %e, "claiming a job failed");
+                    drop(permit);
+                    tracing::error!(error = %e, "claiming work failed");
                     tokio::time::sleep(self.timing.poll).await;
                 }
             }
         }
+        while tasks.join_next().await.is_some() {}
         tracing::info!(worker = %self.worker_id, "job runner stopped");
     }
 
     async fn publish(&self, study_id: i64, error: Option<String>) {
-        match self.store.get_study(study_id).await {
-            Ok(Some(s)) => self.events.publish(StudyEvent { study_id, state: s.state, progress: s.progress, error }),
-            Ok(None) => {}
-            Err(e) => tracing::warn!(study_id, error = %e, "reading a study for its event failed"),
-        }
+        publish_study(self.store.as_ref(), &self.events, study_id, error).await
     }
 
-    async fn run_job(self: &Arc<Self>, job: ClaimedJob, mut shutdown: watch::Receiver<bool>) {
-        let study_id = job.study_id;
-        tracing::info!(study_id, claims = job.claims, "study claimed");
+    /// Work on one claim: run its GA run or assemble its study, then record how it went.
+    async fn work_on(
+        self: Arc<Self>,
+        work: ClaimedWork,
+        mut shutdown: watch::Receiver<bool>,
+        writer: Arc<GenerationWriter>,
+        _slot: tokio::sync::OwnedSemaphorePermit,
+    ) {
+        let claim = work.claim.clone();
+        let study_id = claim.study_id;
+        let key = (study_id, claim.unit_index());
+        tracing::info!(study_id, unit = ?claim.unit, claims = work.claims(), "claimed");
         let control = RunControl::new();
         // A shutdown that began before the heartbeat task below could see it change.
         if *shutdown.borrow() {
             control.stop(StopCause::Shutdown);
         }
-        self.running.lock().expect("the running-jobs lock is never poisoned").insert(study_id, control.clone());
-        // A cancel asked for while no worker held the lease (its worker had died).
+        self.running.lock().expect("the running-claims lock is never poisoned").insert(key, control.clone());
+        // A cancel asked for while no worker held the claim (its worker had died).
         if let Ok(Some(s)) = self.store.get_study(study_id).await
             && s.cancel_requested
         {
@@ -286,8 +347,9 @@ impl JobRunner {
 
         // The heartbeat renews the lease and relays cancel requests made through any process.
         let heartbeat = {
-            let runner = Arc::clone(self);
+            let runner = Arc::clone(&self);
             let control = control.clone();
+            let claim = claim.clone();
             tokio::spawn(async move {
                 let lease_ms = runner.timing.lease.as_millis() as i64;
                 let mut tick = tokio::time::interval(runner.timing.heartbeat);
@@ -297,7 +359,7 @@ impl JobRunner {
                     tokio::select! {
                         _ = tick.tick() => {}
                         // A dropped sender counts as a shutdown too. The lease is still renewed
-                        // until the runs have stopped and the job is released.
+                        // until the work has stopped and the claim is given back.
                         changed = shutdown.changed(), if !shutting_down => {
                             if changed.is_err() || *shutdown.borrow() {
                                 shutting_down = true;
@@ -306,11 +368,11 @@ impl JobRunner {
                             continue;
                         }
                     }
-                    match runner.store.heartbeat(&runner.worker_id, study_id, now_ms(), lease_ms).await {
+                    match runner.store.heartbeat(&claim, now_ms(), lease_ms).await {
                         Ok(Heartbeat::Renewed { cancel_requested: true }) => control.stop(StopCause::UserCancel),
                         Ok(Heartbeat::Renewed { cancel_requested: false }) => {}
                         Ok(Heartbeat::LeaseLost) => {
-                            tracing::warn!(study_id, "lease lost; stopping");
+                            tracing::warn!(study_id, unit = ?claim.unit, "lease lost; stopping");
                             control.stop(StopCause::LeaseLost);
                             break;
                         }
@@ -320,67 +382,79 @@ impl JobRunner {
             })
         };
 
-        let computed = self.compute(&job, &control).await;
+        let computed = match claim.unit {
+            Unit::Run(_) => self.compute_run(&work, &control, &writer).await,
+            Unit::Assembly => self.compute_assembly(&work).await,
+        }
+        .unwrap_or_else(Computed::Failed);
         heartbeat.abort();
-        self.running.lock().expect("the running-jobs lock is never poisoned").remove(&study_id);
+        self.running.lock().expect("the running-claims lock is never poisoned").remove(&key);
 
         let now = now_ms();
-        let worker = self.worker_id.as_str();
+        let store = self.store.as_ref();
         let recorded = match computed {
-            Computed::Result(result_json, parameter_sets) => {
-                self.store.end_job(worker, study_id, JobEnd::Completed { result_json, parameter_sets }, now).await
+            Computed::RunDone => Ok(Fenced::Written),
+            Computed::Assembled(result_json, parameter_sets) => {
+                let ended = store.end_job(&claim, JobEnd::Completed { result_json, parameter_sets }, now).await;
+                if matches!(ended, Ok(Fenced::Written)) {
+                    tracing::info!(study_id, "study assembled");
+                }
+                ended
             }
             Computed::Failed(JobError::Study(error)) => {
                 tracing::error!(study_id, %error, "study failed");
-                self.store.end_job(worker, study_id, JobEnd::Failed { error }, now).await
+                store.end_job(&claim, JobEnd::Failed { error }, now).await
             }
-            Computed::Failed(JobError::Storage(error)) if job.retries < MAX_STORAGE_RETRIES => {
-                let delay = retry_delay(job.retries);
-                tracing::warn!(study_id, %error, retry = job.retries + 1, delay_s = delay.as_secs(), "storage failed; the study will be retried");
-                self.store.retry_job(worker, study_id, now, delay.as_millis() as i64).await
+            Computed::Failed(JobError::Storage(error)) if work.retries < MAX_STORAGE_RETRIES => {
+                let delay = retry_delay(work.retries);
+                tracing::warn!(study_id, %error, retry = work.retries + 1, delay_s = delay.as_secs(), "storage failed; the work will be retried");
+                store.retry(&claim, now, delay.as_millis() as i64).await
             }
             Computed::Failed(JobError::Storage(error)) => {
-                let error = format!("{error} (storage failed {} times in a row)", job.retries + 1);
+                let error = format!("{error} (storage failed {} times)", work.retries + 1);
                 tracing::error!(study_id, %error, "study failed");
-                self.store.end_job(worker, study_id, JobEnd::Failed { error }, now).await
+                store.end_job(&claim, JobEnd::Failed { error }, now).await
             }
             Computed::Stopped => match control.cause() {
-                StopCause::UserCancel => self.store.end_job(worker, study_id, JobEnd::Cancelled, now).await,
-                StopCause::Shutdown => self.store.release_job(worker, study_id, now).await.map(|()| Fenced::Written),
-                // Another worker owns the study now; Failure was recorded as Failed above.
+                // Given back; the study is settled as cancelled once nothing of it is in flight.
+                StopCause::UserCancel | StopCause::Shutdown => store.release(&claim, now).await.map(|()| Fenced::Written),
+                // Another worker holds the unit now; Failure was recorded as Failed above.
                 StopCause::LeaseLost | StopCause::Failure | StopCause::None => Ok(Fenced::LeaseLost),
             },
         };
         match recorded {
             Ok(Fenced::Written) => {}
-            Ok(Fenced::LeaseLost) => tracing::warn!(study_id, "the study's lease was lost; its new owner finishes it"),
-            Err(e) => tracing::error!(study_id, error = %e, "recording the study's end failed"),
+            Ok(Fenced::LeaseLost) => tracing::warn!(study_id, unit = ?claim.unit, "the claim was lost; its new owner carries on"),
+            Err(e) => tracing::error!(study_id, error = %e, "recording the end of the work failed"),
         }
-        let error = self.store.get_study(study_id).await.ok().flatten().and_then(|s| s.error);
-        self.publish(study_id, error).await;
-        tracing::info!(study_id, "study left the worker");
+        let study = self.store.get_study(study_id).await.ok().flatten();
+        if study.as_ref().is_none_or(|s| s.state.is_terminal()) {
+            self.studies.lock().expect("the study cache lock is never poisoned").remove(&study_id);
+        }
+        self.publish(study_id, study.and_then(|s| s.error)).await;
+        // The study's assembly (or another unit) may have become claimable.
+        self.wake();
     }
 
-    /// Build the study, run its unfinished GA runs, and assemble the result.
-    async fn compute(&self, job: &ClaimedJob, control: &RunControl) -> Computed {
-        let steps = async {
-            let study = self.set_up(job).await?;
-            let (done, todo, progress) = self.saved_runs(job.study_id, &study).await?;
-            match self.run_unfinished(job.study_id, &study, todo, progress, control).await? {
-                Some(finished) => self.assemble(study, done.into_iter().chain(finished).collect(), job).await,
-                None => Ok(Computed::Stopped),
+    /// The study of `work`, set up once per process while its claims come and go.
+    async fn study(&self, work: &ClaimedWork) -> Result<Arc<Study>, JobError> {
+        let cell = {
+            let mut cache = self.studies.lock().expect("the study cache lock is never poisoned");
+            if !cache.contains_key(&work.claim.study_id) && cache.len() >= self.slots() + SPARE_STUDIES {
+                // Keep the studies claims are using (their cell is shared beyond the cache).
+                cache.retain(|_, cell| Arc::strong_count(cell) > 1);
             }
+            Arc::clone(cache.entry(work.claim.study_id).or_default())
         };
-        steps.await.unwrap_or_else(Computed::Failed)
+        cell.get_or_try_init(|| self.set_up(work)).await.cloned()
     }
 
-    /// The study of `job`: its stored configuration and trials, set up (inputs prepared) on
-    /// the GA pool.
-    async fn set_up(&self, job: &ClaimedJob) -> Result<Arc<Study>, JobError> {
-        let config: StudyConfig = serde_json::from_str(&job.config_json)
+    /// A study: its stored configuration and trials, set up (inputs prepared) on the GA pool.
+    async fn set_up(&self, work: &ClaimedWork) -> Result<Arc<Study>, JobError> {
+        let config: StudyConfig = serde_json::from_str(&work.config_json)
             .map_err(|e| format!("the stored configuration does not parse: {e}"))?;
         let mut trials = Vec::new();
-        for &id in &job.trial_ids {
+        for &id in &work.trial_ids {
             match self.store.trial_data(id).await {
                 Ok(Some(json)) => trials.push(
                     serde_json::from_str::<Trial>(&json)
@@ -398,114 +472,67 @@ impl JobRunner {
         }
     }
 
-    /// The stored GA runs of the study, checked against its plan: the results of the runs
-    /// that are done, the runs still to do (with the state to resume from, if saved), and
-    /// the progress so far.
-    async fn saved_runs(&self, study_id: i64, study: &Study) -> Result<SavedRuns, JobError> {
-        let stored = self
-            .store
-            .ga_runs(study_id, true)
-            .await
-            .map_err(|e| JobError::Storage(format!("reading the GA runs: {e}")))?;
-        let plan = study.ga_runs();
-        let matches = stored.len() == plan.len()
-            && stored.iter().zip(plan).all(|(r, spec)| {
-                r.run_index == spec.index as i64
-                    && r.trial_index == spec.trial as i64
-                    && r.filter == spec.filter.name()
-                    && r.calibration == spec.calibration
-                    && r.start_point == spec.start as i64
-            });
-        if !matches {
-            return Err(JobError::Study("the stored GA runs do not match the study's plan".into()));
-        }
-        let progress = Arc::new(ProgressTracker {
-            generations_per_run: study.config.ga.generations as i64,
-            runs: Mutex::new(stored.iter().map(|r| (r.generation.unwrap_or(0), r.status == RunStatus::Done)).collect()),
-        });
-        let mut done: Vec<GaRunResult> = Vec::new();
-        let mut todo: Vec<(GaRunSpec, Option<GaState>)> = Vec::new();
-        for (record, spec) in stored.into_iter().zip(plan) {
-            match (record.status, record.result, record.ga_state) {
-                (RunStatus::Done, Some(result), _) => done.push(
-                    serde_json::from_str(&result)
-                        .map_err(|e| format!("stored result of GA run {}: {e}", spec.index))?,
-                ),
-                (RunStatus::Done, None, _) => {
-                    return Err(format!("GA run {} is done but has no result", spec.index).into());
-                }
-                (_, _, Some(state)) => todo.push((
-                    spec.clone(),
-                    Some(
-                        serde_json::from_str(&state)
-                            .map_err(|e| format!("stored GA state of run {}: {e}", spec.index))?,
-                    ),
-                )),
-                (_, _, None) => todo.push((spec.clone(), None)),
-            }
-        }
-        if !todo.is_empty() {
-            tracing::info!(study_id, done = done.len(), to_run = todo.len(), "running GA runs");
-        }
-        Ok((done, todo, progress))
-    }
-
-    /// Run (or resume) `todo` on the GA pool, each saving its state after every generation.
-    /// Their results, or None when they were told to stop.
-    async fn run_unfinished(
+    /// Run (or resume) the claimed GA run on the pool, saving its state after every
+    /// generation and its result at the end.
+    async fn compute_run(
         &self,
-        study_id: i64,
-        study: &Arc<Study>,
-        todo: Vec<(GaRunSpec, Option<GaState>)>,
-        progress: Arc<ProgressTracker>,
+        work: &ClaimedWork,
         control: &RunControl,
-    ) -> Result<Option<Vec<GaRunResult>>, JobError> {
-        let pool = Arc::clone(&self.pool);
-        let study = Arc::clone(study);
-        let store = Arc::clone(&self.store);
-        let events = self.events.clone();
-        let worker = self.worker_id.clone();
-        let run_control = control.clone();
-        let handle = tokio::runtime::Handle::current();
-        let writer = GenerationWriter::start(Arc::clone(&store), worker.clone(), study_id, &handle);
-        let outcomes: Vec<RunOutcome> = tokio::task::spawn_blocking(move || {
-            let context = RunContext {
-                progress: &progress,
-                study_id,
-                study: &study,
-                store: &store,
-                events,
-                worker,
-                control: run_control,
-                handle,
-                writer,
-            };
-            pool.install(|| todo.into_par_iter().map(|(spec, resume)| context.run_one(&spec, resume)).collect())
-        })
-        .await
-        .map_err(|e| format!("the GA runs panicked: {e}"))?;
-        let mut finished = Vec::new();
-        let mut stopped = false;
-        for outcome in outcomes {
-            match outcome {
-                RunOutcome::Done(r) => finished.push(*r),
-                RunOutcome::Stopped => stopped = true,
-                RunOutcome::Failed(msg) => return Err(msg),
-            }
+        writer: &Arc<GenerationWriter>,
+    ) -> Result<Computed, JobError> {
+        let study = self.study(work).await?;
+        let Some(record) = work.run.clone() else {
+            return Err("a run's claim came without its run".to_string().into());
+        };
+        let spec = plan_of(&study, &record)?.clone();
+        if record.status == RunStatus::Done {
+            return Ok(Computed::RunDone);
         }
-        Ok((!stopped && !control.cancel.is_cancelled()).then_some(finished))
+        let resume: Option<GaState> = match &record.ga_state {
+            Some(state) => Some(
+                serde_json::from_str(state).map_err(|e| format!("stored GA state of run {}: {e}", spec.index))?,
+            ),
+            None => None,
+        };
+        let context = RunContext {
+            claim: work.claim.clone(),
+            study,
+            store: Arc::clone(&self.store),
+            control: control.clone(),
+            handle: tokio::runtime::Handle::current(),
+            writer: Arc::clone(writer),
+        };
+        let pool = Arc::clone(&self.pool);
+        tokio::task::spawn_blocking(move || pool.install(|| context.run_one(&spec, resume)))
+            .await
+            .map_err(|e| format!("the GA run panicked: {e}").into())
     }
 
     /// Validation, Table 1, statistics and the result's serialisation (CPU work, on the GA
-    /// pool), from every run's result.
-    async fn assemble(
-        &self,
-        study: Arc<Study>,
-        done: Vec<GaRunResult>,
-        job: &ClaimedJob,
-    ) -> Result<Computed, JobError> {
+    /// pool), from every run's stored result.
+    async fn compute_assembly(&self, work: &ClaimedWork) -> Result<Computed, JobError> {
+        let study = self.study(work).await?;
+        let stored = self
+            .store
+            .ga_runs(work.claim.study_id, true)
+            .await
+            .map_err(|e| JobError::Storage(format!("reading the GA runs: {e}")))?;
+        if stored.len() != study.ga_runs().len() {
+            return Err("the stored GA runs do not match the study's plan".to_string().into());
+        }
+        let mut done: Vec<GaRunResult> = Vec::with_capacity(stored.len());
+        for record in &stored {
+            plan_of(&study, record)?;
+            match (record.status, &record.result) {
+                (RunStatus::Done, Some(result)) => done.push(
+                    serde_json::from_str(result)
+                        .map_err(|e| format!("stored result of GA run {}: {e}", record.run_index))?,
+                ),
+                _ => return Err(format!("GA run {} is not done at assembly", record.run_index).into()),
+            }
+        }
         let pool = Arc::clone(&self.pool);
-        let trial_ids = job.trial_ids.clone();
+        let trial_ids = work.trial_ids.clone();
         let assembled = tokio::task::spawn_blocking(move || {
             pool.install(|| {
                 let result = study.assemble(done);
@@ -515,16 +542,43 @@ impl JobRunner {
         })
         .await;
         match assembled {
-            Ok(Ok((json, rows))) => Ok(Computed::Result(json, rows)),
+            Ok(Ok((json, rows))) => Ok(Computed::Assembled(json, rows)),
             Ok(Err(e)) => Err(format!("serialising the result: {e}").into()),
             Err(e) => Err(format!("assembling the result panicked: {e}").into()),
         }
     }
 }
 
-/// What [`JobRunner::saved_runs`] found: results of the runs that are done, the runs to do
-/// (with their saved states), and the progress.
-type SavedRuns = (Vec<GaRunResult>, Vec<(GaRunSpec, Option<GaState>)>, Arc<ProgressTracker>);
+/// The planned GA run a stored one is, checked field by field.
+fn plan_of<'s>(study: &'s Study, record: &GaRunRecord) -> Result<&'s GaRunSpec, JobError> {
+    let spec = usize::try_from(record.run_index).ok().and_then(|i| study.ga_runs().get(i));
+    match spec {
+        Some(spec)
+            if spec.index as i64 == record.run_index
+                && spec.trial as i64 == record.trial_index
+                && spec.filter.name() == record.filter
+                && spec.calibration == record.calibration
+                && spec.start as i64 == record.start_point =>
+        {
+            Ok(spec)
+        }
+        _ => Err(format!("stored GA run {} does not match the study's plan", record.run_index).into()),
+    }
+}
+
+/// Publish study `study_id`'s stored state and progress to this process's subscribers.
+pub(crate) async fn publish_study(store: &dyn Store, events: &EventHub, study_id: i64, error: Option<String>) {
+    match store.get_study(study_id).await {
+        Ok(Some(s)) => events.publish(StudyEvent {
+            study_id,
+            state: s.state,
+            progress: s.progress,
+            error: error.or(s.error),
+        }),
+        Ok(None) => {}
+        Err(e) => tracing::warn!(study_id, error = %e, "reading a study for its event failed"),
+    }
+}
 
 /// The rows of `parameter_sets` for a completed study: `result.parameters` is in GA-run
 /// order (assembly sorts by run index), so it lines up with `study.ga_runs()`.
@@ -548,67 +602,53 @@ fn parameter_rows(study: &Study, result: &StudyResult, trial_ids: &[i64]) -> Vec
         .collect()
 }
 
-/// The progress of the job in this process, for events: the saved generation of each GA
-/// run and which are done (the database derives the same numbers from `ga_runs`).
-struct ProgressTracker {
-    generations_per_run: i64,
-    /// Per run: (saved generation, done).
-    runs: Mutex<Vec<(i64, bool)>>,
-}
-
-impl ProgressTracker {
-    fn update(&self, run_index: usize, generation: i64, done: bool) -> Progress {
-        let mut runs = self.runs.lock().expect("the progress lock is never poisoned");
-        runs[run_index] = (generation, done);
-        let per_run = self.generations_per_run;
-        Progress {
-            ga_runs_done: runs.iter().filter(|r| r.1).count() as i64,
-            ga_runs_total: runs.len() as i64,
-            generations_done: runs.iter().map(|&(g, d)| if d { per_run } else { g.min(per_run) }).sum(),
-            generations_total: runs.len() as i64 * per_run,
-        }
-    }
-}
-
 /// What a GA run on the rayon pool needs to persist itself.
-struct RunContext<'a> {
-    progress: &'a ProgressTracker,
-    study_id: i64,
-    study: &'a Study,
-    store: &'a Arc<dyn Store>,
-    events: EventHub,
-    worker: String,
+struct RunContext {
+    claim: Claim,
+    study: Arc<Study>,
+    store: Arc<dyn Store>,
     control: RunControl,
     handle: tokio::runtime::Handle,
-    writer: GenerationWriter,
+    writer: Arc<GenerationWriter>,
 }
 
-/// Group commit of the per-generation saves: GA threads hand their states to one writer task,
-/// which commits whatever has queued up meanwhile in one transaction (one disk flush) and then
-/// answers each thread. A thread still waits for its own state to be durable before it computes
-/// the next generation, so a crash loses at most the generation in flight.
+/// A save handed to the writer, and where its answer goes.
+type SaveRequest = (GenerationSave, std::sync::mpsc::SyncSender<Result<Fenced, String>>);
+
+/// Group commit of the per-generation saves of every claim of the runner: GA threads hand
+/// their states to one writer task, which commits whatever has queued up meanwhile in one
+/// transaction (one disk flush) and then answers each thread. A thread still waits for its
+/// own state to be durable before it computes the next generation, so a crash loses at most
+/// the generation in flight. After each commit the studies saved are published as events.
 struct GenerationWriter {
-    requests: tokio::sync::mpsc::UnboundedSender<(GenerationSave, std::sync::mpsc::SyncSender<Result<Fenced, String>>)>,
+    requests: tokio::sync::mpsc::UnboundedSender<SaveRequest>,
 }
 
 impl GenerationWriter {
-    fn start(store: Arc<dyn Store>, worker: String, study_id: i64, handle: &tokio::runtime::Handle) -> Self {
-        let (requests, mut queue) = tokio::sync::mpsc::unbounded_channel::<(
-            GenerationSave,
-            std::sync::mpsc::SyncSender<Result<Fenced, String>>,
-        )>();
-        handle.spawn(async move {
+    fn start(store: Arc<dyn Store>, events: EventHub) -> Self {
+        let (requests, mut queue) = tokio::sync::mpsc::unbounded_channel::<SaveRequest>();
+        tokio::spawn(async move {
             while let Some(first) = queue.recv().await {
                 let mut batch = vec![first];
                 while let Ok(more) = queue.try_recv() {
                     batch.push(more);
                 }
                 let (saves, replies): (Vec<GenerationSave>, Vec<_>) = batch.into_iter().unzip();
-                match store.save_generations(&worker, study_id, &saves, now_ms()).await {
+                match store.save_generations(&saves, now_ms()).await {
                     Ok(fenced) => {
-                        for (reply, f) in replies.into_iter().zip(fenced) {
+                        let mut saved: Vec<i64> = Vec::new();
+                        for ((reply, f), save) in replies.into_iter().zip(fenced).zip(&saves) {
+                            if f == Fenced::Written && !saved.contains(&save.claim.study_id) {
+                                saved.push(save.claim.study_id);
+                            }
                             let _ = reply.send(Ok(f));
                         }
+                        let (store, events) = (Arc::clone(&store), events.clone());
+                        tokio::spawn(async move {
+                            for id in saved {
+                                publish_study(store.as_ref(), &events, id, None).await;
+                            }
+                        });
                     }
                     Err(e) => {
                         for reply in replies {
@@ -629,19 +669,19 @@ impl GenerationWriter {
     }
 }
 
-impl RunContext<'_> {
-    /// Run (or resume) one GA run, saving its state after every generation.
-    fn run_one(&self, spec: &GaRunSpec, resume: Option<GaState>) -> RunOutcome {
+impl RunContext {
+    /// Run (or resume) the claim's GA run, saving its state after every generation.
+    fn run_one(&self, spec: &GaRunSpec, resume: Option<GaState>) -> Computed {
         if self.control.cancel.is_cancelled() {
-            return RunOutcome::Stopped;
+            return Computed::Stopped;
         }
-        let index = spec.index as i64;
+        let (study_id, index) = (self.claim.study_id, spec.index as i64);
         let resumed_from = resume.as_ref().map(|s| s.generation as i64);
-        match self.block_on(self.store.start_run(&self.worker, self.study_id, index, resumed_from, now_ms())) {
+        match self.block_on(self.store.start_run(&self.claim, resumed_from, now_ms())) {
             Ok(Fenced::Written) => {}
             Ok(Fenced::LeaseLost) => {
                 self.control.stop(StopCause::LeaseLost);
-                return RunOutcome::Stopped;
+                return Computed::Stopped;
             }
             Err(e) => return self.fail(JobError::Storage(format!("recording the start of GA run {index}: {e}"))),
         }
@@ -660,10 +700,9 @@ impl RunContext<'_> {
                     return Control::Stop;
                 }
             };
-            match self.writer.save(GenerationSave { run_index: index, generation, ga_state_json: json }) {
+            match self.writer.save(GenerationSave { claim: self.claim.clone(), generation, ga_state_json: json }) {
                 Ok(Fenced::Written) => {
                     last_saved = Some(generation);
-                    self.progress_event(self.progress.update(spec.index, generation, false));
                     Control::Continue
                 }
                 Ok(Fenced::LeaseLost) => {
@@ -684,7 +723,7 @@ impl RunContext<'_> {
         }
         let result = match ran {
             Ok(Ok(result)) => result,
-            Ok(Err(_saved_state)) => return RunOutcome::Stopped,
+            Ok(Err(_saved_state)) => return Computed::Stopped,
             Err(panic) => {
                 let msg = panic
                     .downcast_ref::<String>()
@@ -694,30 +733,25 @@ impl RunContext<'_> {
                 return self.fail(format!("GA run {index} panicked: {msg}").into());
             }
         };
+        // Tests count these lines: no run may be computed to completion twice.
+        tracing::info!(study_id, run_index = index, worker = %self.claim.worker, "GA run computed");
         let json = match serde_json::to_string(&result) {
             Ok(j) => j,
             Err(e) => return self.fail(format!("serialising the result of GA run {index}: {e}").into()),
         };
-        match self.block_on(self.store.finish_run(&self.worker, self.study_id, index, &json, now_ms())) {
-            Ok(Fenced::Written) => {
-                self.progress_event(self.progress.update(spec.index, result.outcome_state.generation as i64, true));
-                RunOutcome::Done(Box::new(result))
-            }
+        match self.block_on(self.store.finish_run(&self.claim, &json, now_ms())) {
+            Ok(Fenced::Written) => Computed::RunDone,
             Ok(Fenced::LeaseLost) => {
                 self.control.stop(StopCause::LeaseLost);
-                RunOutcome::Stopped
+                Computed::Stopped
             }
             Err(e) => self.fail(JobError::Storage(format!("saving the result of GA run {index}: {e}"))),
         }
     }
 
-    fn fail(&self, error: JobError) -> RunOutcome {
+    fn fail(&self, error: JobError) -> Computed {
         self.control.stop(StopCause::Failure);
-        RunOutcome::Failed(error)
-    }
-
-    fn progress_event(&self, progress: Progress) {
-        self.events.publish(StudyEvent { study_id: self.study_id, state: StudyState::Running, progress, error: None });
+        Computed::Failed(error)
     }
 
     /// Wait on the async store from a rayon thread (which is not a runtime thread).

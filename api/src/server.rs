@@ -230,6 +230,14 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
         request_ids: Arc::new(crate::routes::RequestIds::new()),
         shutdown: shutdown_rx.clone(),
     };
+    // Progress of runs other processes compute (PostgreSQL); on SQLite the event stream polls.
+    match state.store.watch_changes().await {
+        Ok(Some(changes)) => {
+            tokio::spawn(crate::events::relay(Arc::clone(&state.store), state.events.clone(), changes, shutdown_rx.clone()));
+        }
+        Ok(None) => {}
+        Err(e) => tracing::warn!(error = %e, "no live feed of other processes' progress; event streams poll"),
+    }
     let app = crate::routes::router(state.clone());
     let server = tokio::spawn(crate::connections::serve(listener, app, config.connections, shutdown_rx.clone()));
     let worker = if config.run_jobs {

@@ -312,13 +312,15 @@ async fn cancel_stops_a_running_study_and_a_queued_one() {
     let trial = app.submit_bundled().await;
     let big = json!({"trials": [trial], "filters": ["markovian"], "population": 30, "generations": 200, "seed": 1});
     let running = app.start_study(&big).await;
+    // Once the first study is under way, its 24 runs fill all of the worker's claims (it has
+    // 2 × 4), so a study queued now waits for a free one.
+    app.follow(running, |_, d| d["progress"]["generations_done"].as_i64().unwrap() > 0).await;
     let queued = app.start_study(&big).await;
     // Cancel the queued one first: nothing ran, it is cancelled at once.
     let (status, body) = app.post_json(&format!("/api/studies/{queued}/cancel"), &json!({})).await;
     assert_eq!(status, 200, "{body}");
     assert_eq!(body["state"], "cancelled");
-    // Wait until the first study is under way, then cancel it.
-    app.follow(running, |_, d| d["progress"]["generations_done"].as_i64().unwrap() > 0).await;
+    // Then the running one.
     let (status, body) = app.post_json(&format!("/api/studies/{running}/cancel"), &json!({})).await;
     assert_eq!(status, 202, "{body}");
     assert_eq!(body["cancel_requested"], true);

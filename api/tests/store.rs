@@ -61,16 +61,18 @@ macro_rules! on_both_backends {
 }
 
 on_both_backends!(
-    leases_fence_every_job_write,
-    a_released_job_is_claimable_at_once,
+    runs_are_claimed_one_by_one_and_every_write_is_fenced,
+    a_released_claim_is_claimable_at_once,
     cancel_and_delete,
     the_bundled_marker_inserts_once,
     a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease,
-    a_retried_job_is_claimable_after_its_delay_with_its_count,
+    a_retried_claim_is_claimable_after_its_delay_with_its_count,
     deleting_a_study_removes_its_runs_and_job_and_frees_its_trial,
-    two_claims_at_once_take_different_jobs,
+    two_claims_at_once_take_different_units,
     json_documents_come_back_byte_for_byte,
-    a_restarted_worker_takes_back_its_own_claim_at_once,
+    a_restarted_worker_takes_back_its_own_claims_at_once,
+    the_study_with_fewest_runs_in_flight_is_served_first,
+    an_assembly_is_claimed_once_and_only_after_every_run,
 );
 
 async fn store_with_study(backend: Backend, runs: i64) -> Option<(Fresh, i64, i64)> {
@@ -110,49 +112,64 @@ async fn add_study(store: &dyn Store, trial: i64, runs: i64) -> i64 {
     study.id
 }
 
-async fn leases_fence_every_job_write(backend: Backend) {
+/// Claim the next unit for `worker`, which must be there.
+async fn claim(store: &dyn Store, worker: &str, now: i64, lease: i64) -> ClaimedWork {
+    store.claim_work(worker, now, lease).await.unwrap().unwrap_or_else(|| panic!("{worker} found no work at {now}"))
+}
+
+async fn runs_are_claimed_one_by_one_and_every_write_is_fenced(backend: Backend) {
     let Some((store, _, id)) = store_with_study(backend, 2).await else { return };
     let lease = 1_000;
-    let job = store.claim_job("w1", 10_000, lease).await.unwrap().unwrap();
-    assert_eq!((job.study_id, job.claims), (id, 1));
-    assert!(store.claim_job("w2", 10_500, lease).await.unwrap().is_none(), "a held lease is not claimable");
+    let a = claim(&*store, "w1", 10_000, lease).await;
+    assert_eq!((a.claim.study_id, a.claim.unit, a.claim.token, a.retries), (id, Unit::Run(0), 1, 0));
+    assert_eq!(a.run.as_ref().unwrap().status, RunStatus::Pending);
+    let b = claim(&*store, "w2", 10_000, lease).await;
+    assert_eq!(b.claim.unit, Unit::Run(1), "a second worker takes the study's next run");
+    assert!(store.claim_work("w3", 10_500, lease).await.unwrap().is_none(), "held runs are not claimable");
     assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Running);
 
-    assert_eq!(store.start_run("w1", id, 0, None, 10_100).await.unwrap(), Fenced::Written);
-    assert_eq!(store.save_generation("w1", id, 0, 0, "{\"g\":0}", 10_200).await.unwrap(), Fenced::Written);
-    assert_eq!(store.save_generation("w1", id, 0, 1, "{\"g\":1}", 10_300).await.unwrap(), Fenced::Written);
+    let w1 = &a.claim;
+    assert_eq!(store.start_run(w1, None, 10_100).await.unwrap(), Fenced::Written);
+    assert_eq!(store.save_generation(w1, 0, "{\"g\":0}", 10_200).await.unwrap(), Fenced::Written);
+    assert_eq!(store.save_generation(w1, 1, "{\"g\":1}", 10_300).await.unwrap(), Fenced::Written);
     let progress = store.get_study(id).await.unwrap().unwrap().progress;
     assert_eq!(progress, Progress { ga_runs_done: 0, ga_runs_total: 2, generations_done: 1, generations_total: 20 });
-    assert_eq!(store.heartbeat("w1", id, 10_900, lease).await.unwrap(), Heartbeat::Renewed { cancel_requested: false });
+    assert_eq!(store.heartbeat(w1, 10_900, lease).await.unwrap(), Heartbeat::Renewed { cancel_requested: false });
+    assert_eq!(store.heartbeat(&b.claim, 10_900, lease).await.unwrap(), Heartbeat::Renewed { cancel_requested: false });
 
-    // w1 stalls past its lease; w2 takes the job over.
-    let job = store.claim_job("w2", 12_000, lease).await.unwrap().unwrap();
-    assert_eq!(job.claims, 2);
+    // w1 stalls past its lease; w3 takes its run over (and only its run).
+    let c = claim(&*store, "w3", 12_000, lease).await;
+    assert_eq!((c.claim.unit, c.claim.token), (Unit::Run(0), 2));
+    assert_eq!(c.run.as_ref().unwrap().ga_state.as_deref(), Some("{\"g\":1}"), "the last committed state");
     for write in [
-        store.save_generation("w1", id, 0, 2, "{\"g\":2}", 12_100).await.unwrap(),
-        store.finish_run("w1", id, 0, "{}", 12_100).await.unwrap(),
-        store.start_run("w1", id, 1, None, 12_100).await.unwrap(),
-        store.end_job("w1", id, JobEnd::Cancelled, 12_100).await.unwrap(),
+        store.save_generation(w1, 2, "{\"g\":2}", 12_100).await.unwrap(),
+        store.finish_run(w1, "{}", 12_100).await.unwrap(),
+        store.start_run(w1, None, 12_100).await.unwrap(),
+        store.end_job(w1, JobEnd::Failed { error: "x".into() }, 12_100).await.unwrap(),
     ] {
         assert_eq!(write, Fenced::LeaseLost);
     }
-    assert_eq!(store.heartbeat("w1", id, 12_100, lease).await.unwrap(), Heartbeat::LeaseLost);
-    // The saved state is w1's last committed one, for w2 to resume from.
+    assert_eq!(store.heartbeat(w1, 12_100, lease).await.unwrap(), Heartbeat::LeaseLost);
+    // The same worker name with the old token is fenced too (a restarted worker's old self).
+    let stale = Claim { worker: "w3".into(), token: 1, ..c.claim.clone() };
+    assert_eq!(store.save_generation(&stale, 2, "{}", 12_100).await.unwrap(), Fenced::LeaseLost);
     let runs = store.ga_runs(id, true).await.unwrap();
-    assert_eq!(runs[0].status, RunStatus::Running);
-    assert_eq!(runs[0].generation, Some(1));
-    assert_eq!(runs[0].ga_state.as_deref(), Some("{\"g\":1}"));
+    assert_eq!((runs[0].status, runs[0].generation), (RunStatus::Running, Some(1)));
     assert_eq!(runs[1].status, RunStatus::Pending);
 
-    assert_eq!(store.start_run("w2", id, 0, Some(1), 12_200).await.unwrap(), Fenced::Written);
-    assert_eq!(store.finish_run("w2", id, 0, "{\"done\":0}", 12_300).await.unwrap(), Fenced::Written);
-    assert_eq!(store.finish_run("w2", id, 1, "{\"done\":1}", 12_300).await.unwrap(), Fenced::Written);
+    assert_eq!(store.start_run(&c.claim, Some(1), 12_200).await.unwrap(), Fenced::Written);
+    assert_eq!(store.finish_run(&c.claim, "{\"done\":0}", 12_300).await.unwrap(), Fenced::Written);
+    // A done run is never written again, and w2's run is still w2's.
+    assert_eq!(store.save_generation(&c.claim, 3, "{}", 12_400).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.heartbeat(&b.claim, 11_500, lease).await.unwrap(), Heartbeat::Renewed { cancel_requested: false });
+    assert_eq!(store.finish_run(&b.claim, "{\"done\":1}", 12_300).await.unwrap(), Fenced::Written);
     let runs = store.ga_runs(id, true).await.unwrap();
     assert_eq!((runs[0].attempts, runs[0].resumed_from), (2, Some(1)));
     assert!(runs.iter().all(|r| r.status == RunStatus::Done && r.ga_state.is_none() && r.result.is_some()));
-    // A done run is never written again.
-    assert_eq!(store.save_generation("w2", id, 0, 3, "{}", 12_400).await.unwrap(), Fenced::LeaseLost);
 
+    // Every run done: the assembly is the study's last unit; only its claim completes it.
+    let asm = claim(&*store, "w2", 12_500, lease).await;
+    assert_eq!((asm.claim.unit, asm.claim.token, asm.run.is_none()), (Unit::Assembly, 1, true));
     let row = ParameterRow {
         study_id: id,
         run_index: 0,
@@ -165,13 +182,15 @@ async fn leases_fence_every_job_write(backend: Backend) {
         segments: vec!["thigh".into()],
         parameter_set: serde_json::json!({"values": {}}),
     };
-    let end = JobEnd::Completed { result_json: "{\"ok\":true}".into(), parameter_sets: vec![row] };
-    assert_eq!(store.end_job("w2", id, end, 12_500).await.unwrap(), Fenced::Written);
+    let end = || JobEnd::Completed { result_json: "{\"ok\":true}".into(), parameter_sets: vec![row.clone()] };
+    assert_eq!(store.end_job(&c.claim, end(), 12_600).await.unwrap(), Fenced::LeaseLost, "a run's claim");
+    assert_eq!(store.end_job(&asm.claim, end(), 12_600).await.unwrap(), Fenced::Written);
+    assert_eq!(store.end_job(&asm.claim, end(), 12_700).await.unwrap(), Fenced::LeaseLost, "recorded once");
     let study = store.get_study(id).await.unwrap().unwrap();
     assert_eq!(study.state, StudyState::Completed);
     assert_eq!(study.progress.generations_done, 20);
     assert_eq!(store.study_result(id).await.unwrap().as_deref(), Some("{\"ok\":true}"));
-    assert!(store.claim_job("w3", 99_000, lease).await.unwrap().is_none(), "a finished study leaves the queue");
+    assert!(store.claim_work("w3", 99_000, lease).await.unwrap().is_none(), "a finished study leaves the queue");
     let found = store.parameters(&ParameterQuery { filter: Some("local".into()), ..Default::default() }).await.unwrap();
     assert_eq!(found.len(), 1);
     let none =
@@ -179,35 +198,47 @@ async fn leases_fence_every_job_write(backend: Backend) {
     assert!(none.is_empty());
 }
 
-async fn a_released_job_is_claimable_at_once(backend: Backend) {
+async fn a_released_claim_is_claimable_at_once(backend: Backend) {
     let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
-    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
-    store.release_job("w1", id, 2_000).await.unwrap();
-    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
-    let job = store.claim_job("w2", 2_001, 60_000).await.unwrap().unwrap();
-    assert_eq!(job.claims, 2);
+    let first = claim(&*store, "w1", 1_000, 60_000).await;
+    store.release(&first.claim, 2_000).await.unwrap();
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued, "nothing in flight");
+    let again = claim(&*store, "w2", 2_001, 60_000).await;
+    assert_eq!((again.claim.unit, again.claim.token), (Unit::Run(0), 2));
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Running);
 }
 
 async fn cancel_and_delete(backend: Backend) {
-    let Some((store, trial, id)) = store_with_study(backend, 1).await else { return };
+    let Some((store, trial, id)) = store_with_study(backend, 2).await else { return };
     // A trial a study uses stays.
     assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::InUse(s) if s == vec![id]));
     assert!(matches!(store.delete_trial(trial + 1).await.unwrap(), DeleteTrialOutcome::NotFound));
-    // Running: flagged, and the heartbeat relays it.
-    store.claim_job("w1", 1_000, 10_000).await.unwrap().unwrap();
+    // Running: flagged, the heartbeat relays it, and no further run is handed out.
+    let held = claim(&*store, "w1", 1_000, 10_000).await;
     assert!(
         matches!(store.request_cancel(id, 1_500).await.unwrap(), CancelOutcome::Requested(s) if s.cancel_requested)
     );
-    assert_eq!(store.heartbeat("w1", id, 2_000, 10_000).await.unwrap(), Heartbeat::Renewed { cancel_requested: true });
-    assert_eq!(store.end_job("w1", id, JobEnd::Cancelled, 2_100).await.unwrap(), Fenced::Written);
+    assert_eq!(store.heartbeat(&held.claim, 2_000, 10_000).await.unwrap(), Heartbeat::Renewed { cancel_requested: true });
+    assert!(store.claim_work("w2", 2_000, 10_000).await.unwrap().is_none());
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Running, "a run is still in flight");
+    // Its worker stops and gives the run back: nothing in flight, so the study is cancelled.
+    store.release(&held.claim, 2_100).await.unwrap();
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Cancelled);
     assert!(matches!(store.request_cancel(id, 2_200).await.unwrap(), CancelOutcome::AlreadyFinished(_)));
     assert!(matches!(store.request_cancel(id + 1, 2_200).await.unwrap(), CancelOutcome::NotFound));
-    // Queued (or its worker's lease expired): cancelled at once and dequeued.
+    // A worker that died holding a cancelled study's run: settled once its lease has passed.
+    let second = add_study(&*store, trial, 1).await;
+    claim(&*store, "w1", 3_000, 10_000).await;
+    assert!(matches!(store.request_cancel(second, 3_500).await.unwrap(), CancelOutcome::Requested(_)));
+    assert!(store.settle_cancelled(12_999).await.unwrap().is_empty());
+    assert_eq!(store.settle_cancelled(13_000).await.unwrap(), vec![second]);
+    assert_eq!(store.get_study(second).await.unwrap().unwrap().state, StudyState::Cancelled);
+    // Queued: cancelled at once and dequeued.
     let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
     assert!(
         matches!(store.request_cancel(id, 1_000).await.unwrap(), CancelOutcome::Cancelled(s) if s.state == StudyState::Cancelled)
     );
-    assert!(store.claim_job("w1", 1_100, 10_000).await.unwrap().is_none());
+    assert!(store.claim_work("w1", 1_100, 10_000).await.unwrap().is_none());
     // A study that names a missing trial is not created.
     let outcome = store
         .create_study(NewStudy {
@@ -236,20 +267,30 @@ async fn the_bundled_marker_inserts_once(backend: Backend) {
 }
 
 async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease(backend: Backend) {
-    let Some((store, _, id)) = store_with_study(backend, 3).await else { return };
+    let Some((store, trial, id)) = store_with_study(backend, 3).await else { return };
+    let other = add_study(&*store, trial, 1).await;
     let lease = 1_000;
-    store.claim_job("w1", 10_000, lease).await.unwrap().unwrap();
-    let batch: Vec<GenerationSave> = (0..3)
-        .map(|i| GenerationSave { run_index: i, generation: i + 1, ga_state_json: format!("{{\"run\":{i}}}") })
+    let mut claims = Vec::new();
+    for _ in 0..4 {
+        claims.push(claim(&*store, "w1", 10_000, lease).await.claim);
+    }
+    let mut units: Vec<(i64, i64)> = claims.iter().map(|c| (c.study_id, c.unit_index())).collect();
+    units.sort();
+    assert_eq!(units, vec![(id, 0), (id, 1), (id, 2), (other, 0)]);
+    let batch: Vec<GenerationSave> = claims
+        .iter()
+        .map(|c| GenerationSave { claim: c.clone(), generation: c.unit_index() + 1, ga_state_json: format!("{{\"run\":{}}}", c.unit_index()) })
         .collect();
-    let fenced = store.save_generations("w1", id, &batch, 10_100).await.unwrap();
-    assert_eq!(fenced, vec![Fenced::Written; 3]);
-    let progress = store.get_study(id).await.unwrap().unwrap().progress;
-    assert_eq!(progress.generations_done, 1 + 2 + 3);
-    // After the lease has passed to another worker, the same batch writes nothing.
-    store.claim_job("w2", 12_000, lease).await.unwrap().unwrap();
-    let fenced = store.save_generations("w1", id, &batch, 12_100).await.unwrap();
-    assert_eq!(fenced, vec![Fenced::LeaseLost; 3]);
+    let fenced = store.save_generations(&batch, 10_100).await.unwrap();
+    assert_eq!(fenced, vec![Fenced::Written; 4]);
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().progress.generations_done, 1 + 2 + 3);
+    assert_eq!(store.get_study(other).await.unwrap().unwrap().progress.generations_done, 1);
+    // After the leases have passed to another worker, the same batch writes nothing.
+    for _ in 0..4 {
+        claim(&*store, "w2", 12_000, lease).await;
+    }
+    let fenced = store.save_generations(&batch, 12_100).await.unwrap();
+    assert_eq!(fenced, vec![Fenced::LeaseLost; 4]);
 }
 
 fn small_trial(name: &str) -> NewTrial {
@@ -283,58 +324,63 @@ async fn writes_work_again_after_a_transient_write_failure_on_sqlite() {
     assert_eq!(store.list_trials().await.unwrap().len(), 25);
 }
 
-async fn a_retried_job_is_claimable_after_its_delay_with_its_count(backend: Backend) {
+async fn a_retried_claim_is_claimable_after_its_delay_with_its_count(backend: Backend) {
     let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
-    let job = store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
-    assert_eq!(job.retries, 0);
-    assert_eq!(store.retry_job("w1", id, 2_000, 5_000).await.unwrap(), Fenced::Written);
+    let first = claim(&*store, "w1", 1_000, 60_000).await;
+    assert_eq!(first.retries, 0);
+    assert_eq!(store.retry(&first.claim, 2_000, 5_000).await.unwrap(), Fenced::Written);
     assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
-    assert!(store.claim_job("w2", 6_999, 60_000).await.unwrap().is_none(), "claimed before its delay");
-    let job = store.claim_job("w2", 7_000, 60_000).await.unwrap().unwrap();
-    assert_eq!((job.claims, job.retries), (2, 1));
-    // Only the lease holder can give it back.
-    assert_eq!(store.retry_job("w1", id, 7_100, 5_000).await.unwrap(), Fenced::LeaseLost);
+    assert!(store.claim_work("w2", 6_999, 60_000).await.unwrap().is_none(), "claimed before its delay");
+    let again = claim(&*store, "w2", 7_000, 60_000).await;
+    assert_eq!((again.claim.unit, again.claim.token, again.retries), (Unit::Run(0), 2, 1));
+    // Only the claim's holder can give it back.
+    assert_eq!(store.retry(&first.claim, 7_100, 5_000).await.unwrap(), Fenced::LeaseLost);
 }
 
 async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial(backend: Backend) {
     let Some((store, trial, id)) = store_with_study(backend, 2).await else { return };
-    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    let held = claim(&*store, "w1", 1_000, 60_000).await;
     assert!(store.delete_study(id).await.unwrap());
     assert!(!store.delete_study(id).await.unwrap());
     assert!(store.get_study(id).await.unwrap().is_none());
     assert!(store.ga_runs(id, false).await.unwrap().is_empty());
-    // The worker that held it writes nothing more.
-    assert_eq!(store.save_generation("w1", id, 0, 1, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
-    assert_eq!(store.end_job("w1", id, JobEnd::Cancelled, 1_200).await.unwrap(), Fenced::LeaseLost);
+    // The worker that held a run writes nothing more.
+    assert_eq!(store.save_generation(&held.claim, 1, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.finish_run(&held.claim, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.end_job(&held.claim, JobEnd::Failed { error: "x".into() }, 1_200).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.heartbeat(&held.claim, 1_200, 60_000).await.unwrap(), Heartbeat::LeaseLost);
     assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::Deleted));
 }
 
-async fn two_claims_at_once_take_different_jobs(backend: Backend) {
+async fn two_claims_at_once_take_different_units(backend: Backend) {
     let Some((store, trial, first)) = store_with_study(backend, 1).await else { return };
     let second = add_study(&*store, trial, 1).await;
-    let (a, b) = tokio::join!(store.claim_job("w1", 1_000, 60_000), store.claim_job("w2", 1_000, 60_000));
-    let mut claimed = vec![a.unwrap().unwrap().study_id, b.unwrap().unwrap().study_id];
+    let (a, b) = tokio::join!(store.claim_work("w1", 1_000, 60_000), store.claim_work("w2", 1_000, 60_000));
+    let mut claimed = vec![a.unwrap().unwrap().claim.study_id, b.unwrap().unwrap().claim.study_id];
     claimed.sort();
     assert_eq!(claimed, vec![first, second]);
-    assert!(store.claim_job("w3", 1_000, 60_000).await.unwrap().is_none());
+    assert!(store.claim_work("w3", 1_000, 60_000).await.unwrap().is_none());
 }
 
 async fn json_documents_come_back_byte_for_byte(backend: Backend) {
     let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
-    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+    let run = claim(&*store, "w1", 1_000, 60_000).await;
     // Key order, spacing and a float's digits are kept as written (no JSONB normalisation).
     let state = "{\"z\": 1, \"a\":[0.1000000000000000055511151231257827, 1e300]}";
-    assert_eq!(store.save_generation("w1", id, 0, 3, state, 1_100).await.unwrap(), Fenced::Written);
+    assert_eq!(store.save_generation(&run.claim, 3, state, 1_100).await.unwrap(), Fenced::Written);
     assert_eq!(store.ga_runs(id, true).await.unwrap()[0].ga_state.as_deref(), Some(state));
+    assert_eq!(store.finish_run(&run.claim, "{\"r\": 1}", 1_150).await.unwrap(), Fenced::Written);
+    let asm = claim(&*store, "w1", 1_160, 60_000).await;
     let result = "{\"b\":2,\"a\":1}";
     assert_eq!(
         store
-            .end_job("w1", id, JobEnd::Completed { result_json: result.into(), parameter_sets: vec![] }, 1_200)
+            .end_job(&asm.claim, JobEnd::Completed { result_json: result.into(), parameter_sets: vec![] }, 1_200)
             .await
             .unwrap(),
         Fenced::Written
     );
     assert_eq!(store.study_result(id).await.unwrap().as_deref(), Some(result));
+    assert_eq!(store.ga_runs(id, true).await.unwrap()[0].result.as_deref(), Some("{\"r\": 1}"));
 }
 
 #[test]
@@ -345,15 +391,52 @@ fn a_test_database_url_keeps_the_server_and_options() {
     assert_eq!(with_database("postgres://u@h:5432", "x"), "postgres://u@h:5432/x");
 }
 
-async fn a_restarted_worker_takes_back_its_own_claim_at_once(backend: Backend) {
-    let Some((store, trial, id)) = store_with_study(backend, 1).await else { return };
-    store.claim_job("w1", 1_000, 60_000).await.unwrap().unwrap();
+async fn a_restarted_worker_takes_back_its_own_claims_at_once(backend: Backend) {
+    let Some((store, trial, id)) = store_with_study(backend, 2).await else { return };
+    let old = [claim(&*store, "w1", 1_000, 60_000).await.claim, claim(&*store, "w1", 1_000, 60_000).await.claim];
     let younger = add_study(&*store, trial, 1).await;
-    // w1 died and came back under its id: its own study first, before the queued one.
-    let job = store.claim_job("w1", 2_000, 60_000).await.unwrap().unwrap();
-    assert_eq!((job.study_id, job.claims), (id, 2));
-    assert_eq!(store.claim_job("w2", 2_000, 60_000).await.unwrap().unwrap().study_id, younger);
-    // Others take it only after the renewed lease.
-    assert!(store.claim_job("w3", 61_999, 60_000).await.unwrap().is_none());
-    assert_eq!(store.claim_job("w3", 62_000, 60_000).await.unwrap().unwrap().study_id, id);
+    // w1 died and came back under its id: both of its runs at once, with new tokens.
+    let back = store.take_back("w1", 2_000, 60_000).await.unwrap();
+    let units: Vec<(i64, Unit, i64)> = back.iter().map(|w| (w.claim.study_id, w.claim.unit, w.claim.token)).collect();
+    assert_eq!(units, vec![(id, Unit::Run(0), 2), (id, Unit::Run(1), 2)]);
+    for stale in &old {
+        assert_eq!(store.save_generation(stale, 1, "{}", 2_100).await.unwrap(), Fenced::LeaseLost);
+    }
+    assert_eq!(store.save_generation(&back[0].claim, 1, "{}", 2_100).await.unwrap(), Fenced::Written);
+    assert!(store.take_back("w2", 2_000, 60_000).await.unwrap().is_empty());
+    assert_eq!(claim(&*store, "w2", 2_000, 60_000).await.claim.study_id, younger);
+    // Others take them only after the renewed lease.
+    assert!(store.claim_work("w3", 61_999, 60_000).await.unwrap().is_none());
+    assert_eq!(claim(&*store, "w3", 62_000, 60_000).await.claim.study_id, id);
+}
+
+async fn the_study_with_fewest_runs_in_flight_is_served_first(backend: Backend) {
+    let Some((store, trial, large)) = store_with_study(backend, 4).await else { return };
+    let small = add_study(&*store, trial, 2).await;
+    let mut order = Vec::new();
+    for _ in 0..6 {
+        let c = claim(&*store, "w", 1_000, 60_000).await.claim;
+        order.push((c.study_id, c.unit_index()));
+    }
+    // Ties go to the older study; otherwise the one with fewer runs in flight.
+    assert_eq!(order, vec![(large, 0), (small, 0), (large, 1), (small, 1), (large, 2), (large, 3)]);
+}
+
+async fn an_assembly_is_claimed_once_and_only_after_every_run(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 2).await else { return };
+    let a = claim(&*store, "w1", 1_000, 60_000).await;
+    let b = claim(&*store, "w2", 1_000, 60_000).await;
+    assert_eq!(store.finish_run(&a.claim, "{}", 1_100).await.unwrap(), Fenced::Written);
+    assert!(store.claim_work("w3", 1_200, 60_000).await.unwrap().is_none(), "a run is still in flight");
+    assert_eq!(store.finish_run(&b.claim, "{}", 1_300).await.unwrap(), Fenced::Written);
+    let (x, y) = tokio::join!(store.claim_work("w3", 1_400, 1_000), store.claim_work("w4", 1_400, 1_000));
+    let claimed: Vec<ClaimedWork> = [x.unwrap(), y.unwrap()].into_iter().flatten().collect();
+    assert_eq!(claimed.len(), 1, "one assembly, one claim");
+    assert_eq!((claimed[0].claim.study_id, claimed[0].claim.unit), (id, Unit::Assembly));
+    // Its worker dies: another claims the assembly after the lease, with a new token.
+    let again = claim(&*store, "w5", 2_400, 1_000).await;
+    assert_eq!((again.claim.unit, again.claim.token), (Unit::Assembly, 2));
+    let end = JobEnd::Completed { result_json: "{}".into(), parameter_sets: vec![] };
+    assert_eq!(store.end_job(&claimed[0].claim, end.clone(), 2_500).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.end_job(&again.claim, end, 2_500).await.unwrap(), Fenced::Written);
 }

@@ -12,6 +12,7 @@
 //! worker that stalled past its lease cannot overwrite its successor's progress.
 
 pub mod postgres;
+mod queue;
 pub mod sqlite;
 
 use std::sync::Arc;
@@ -258,16 +259,53 @@ pub enum CancelOutcome {
     AlreadyFinished(StudyRecord),
 }
 
-/// A job a worker has claimed.
-#[derive(Clone, Debug)]
-pub struct ClaimedJob {
+/// What a claim is for: one GA run of a study, or the study's final assembly (validation,
+/// Table 1, statistics), which becomes claimable once every run is done.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Unit {
+    Run(i64),
+    Assembly,
+}
+
+/// A claim a worker holds. Every write made under it is *fenced*: it changes nothing when
+/// the claim's `token` (the unit's claim count) is no longer the unit's, its lease has
+/// expired, or the study has left the queue.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Claim {
     pub study_id: i64,
+    pub unit: Unit,
+    pub worker: String,
+    /// The fencing token: how many times the unit has been claimed, this claim included.
+    pub token: i64,
+}
+
+impl Claim {
+    /// The unit's place in its study: the run index, -1 for the assembly.
+    pub fn unit_index(&self) -> i64 {
+        match self.unit {
+            Unit::Run(run) => run,
+            Unit::Assembly => -1,
+        }
+    }
+}
+
+/// A unit of work a worker has claimed, with what it needs to run it.
+#[derive(Clone, Debug)]
+pub struct ClaimedWork {
+    pub claim: Claim,
     pub config_json: String,
     pub trial_ids: Vec<i64>,
-    /// How many times the job has been claimed, this claim included (> 1 after a restart).
-    pub claims: i64,
-    /// How many times the job was given back after a storage failure.
+    /// The run's stored row with its saved GA state (for a run claim).
+    pub run: Option<GaRunRecord>,
+    /// How many times work of this study was given back after a storage failure.
     pub retries: i64,
+}
+
+impl ClaimedWork {
+    /// How many times the unit has been claimed, this claim included (> 1 after a restart).
+    pub fn claims(&self) -> i64 {
+        self.claim.token
+    }
 }
 
 /// The result of a fenced write.
@@ -275,7 +313,8 @@ pub struct ClaimedJob {
 pub enum Fenced {
     /// Written (and committed).
     Written,
-    /// The worker's lease is gone (expired and taken, or the job finished): nothing written.
+    /// The claim is gone (expired and taken, the run already done, or the study finished or
+    /// deleted): nothing written.
     LeaseLost,
 }
 
@@ -286,7 +325,8 @@ pub enum Heartbeat {
     LeaseLost,
 }
 
-/// How a job ended, as the worker records it.
+/// How a study ended, as a worker records it (completion needs the assembly claim; any
+/// claim of the study may fail it).
 #[derive(Clone, Debug)]
 pub enum JobEnd {
     /// The StudyResult JSON and the parameter rows for cross-study queries.
@@ -297,8 +337,24 @@ pub enum JobEnd {
     Failed {
         error: String,
     },
-    Cancelled,
 }
+
+/// The claims `take_back` renewed — assemblies as `(study, token)`, runs as `(study, run,
+/// token)` — in one order: by study, then assembly before runs, then run.
+fn taken_back(worker: &str, assemblies: Vec<(i64, i64)>, runs: Vec<(i64, i64, i64)>) -> Vec<Claim> {
+    let claim = |study_id, unit, token| Claim { study_id, unit, worker: worker.to_string(), token };
+    let mut claims: Vec<Claim> = assemblies
+        .into_iter()
+        .map(|(study, token)| claim(study, Unit::Assembly, token))
+        .chain(runs.into_iter().map(|(study, run, token)| claim(study, Unit::Run(run), token)))
+        .collect();
+    claims.sort_by_key(|c| (c.study_id, c.unit_index()));
+    claims
+}
+
+/// The PostgreSQL channel a study's changes are announced on (payload: the study id), so
+/// that an API process streams the progress of runs other processes compute.
+pub const CHANGES_CHANNEL: &str = "kftune_studies";
 
 /// A tuned parameter set of a completed study.
 #[derive(Clone, Debug, Serialize, Deserialize, utoipa::ToSchema)]
@@ -328,10 +384,10 @@ pub struct ParameterQuery {
     pub study_id: Option<i64>,
 }
 
-/// One GA run's state after one of its generations.
+/// One GA run's state after one of its generations, saved under the run's claim.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct GenerationSave {
-    pub run_index: i64,
+    pub claim: Claim,
     pub generation: i64,
     pub ga_state_json: String,
 }
@@ -372,59 +428,53 @@ pub trait Store: Send + Sync + 'static {
     /// its fenced writes change nothing after this.
     async fn delete_study(&self, id: i64) -> StoreResult<bool>;
 
-    /// Claim, for `lease_ms`, a job `worker` still holds (its own claim from before a
-    /// restart: taken back at once, not after the lease), else the oldest queued job or one
-    /// whose lease expired. A worker id must be used by one process at a time.
-    async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>>;
-    async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat>;
+    /// Claim, for `lease_ms`, one unit of work whose lease is free or expired: an assembly
+    /// of a study whose runs are all done (oldest study first), else a GA run, fairly — of
+    /// the study with the fewest runs in flight, then the oldest study, then its lowest run.
+    /// Also settles cancelled studies whose workers have all stopped ([`Store::settle_cancelled`]).
+    async fn claim_work(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedWork>>;
+    /// Take back, with new tokens and leases, every claim `worker` holds (a restarted worker's
+    /// claims from before it died: at once, not after their leases). A worker id must be
+    /// used by one process at a time.
+    async fn take_back(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Vec<ClaimedWork>>;
+    /// Renew a claim's lease; whether a cancel was asked for.
+    async fn heartbeat(&self, claim: &Claim, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat>;
     /// A GA run starts or resumes (`resumed_from` = the generation of its saved state).
-    async fn start_run(
-        &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
-        resumed_from: Option<i64>,
-        now_ms: i64,
-    ) -> StoreResult<Fenced>;
+    async fn start_run(&self, claim: &Claim, resumed_from: Option<i64>, now_ms: i64) -> StoreResult<Fenced>;
     /// Save a run's GA state after a generation (durable when this returns).
     async fn save_generation(
         &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
+        claim: &Claim,
         generation: i64,
         ga_state_json: &str,
         now_ms: i64,
     ) -> StoreResult<Fenced> {
-        let save = GenerationSave { run_index, generation, ga_state_json: ga_state_json.to_string() };
-        Ok(self.save_generations(worker, study_id, std::slice::from_ref(&save), now_ms).await?[0])
+        let save = GenerationSave { claim: claim.clone(), generation, ga_state_json: ga_state_json.to_string() };
+        Ok(self.save_generations(std::slice::from_ref(&save), now_ms).await?[0])
     }
-    /// Save the GA states of several runs of one study in one durable commit (group commit:
-    /// one disk flush for every run that finished a generation meanwhile). Each save is
-    /// fenced by the lease on its own; the results are in the order of `saves`.
-    async fn save_generations(
-        &self,
-        worker: &str,
-        study_id: i64,
-        saves: &[GenerationSave],
-        now_ms: i64,
-    ) -> StoreResult<Vec<Fenced>>;
-    /// Record a run's result (status `done`).
-    async fn finish_run(
-        &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
-        result_json: &str,
-        now_ms: i64,
-    ) -> StoreResult<Fenced>;
-    /// End a job: record the outcome, remove it from the queue.
-    async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced>;
-    /// Give a job back (graceful shutdown): it becomes claimable at once, state `queued`.
-    async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()>;
-    /// Give a job back after a storage failure: state `queued`, claimable after `delay_ms`,
-    /// its retry count one higher.
-    async fn retry_job(&self, worker: &str, study_id: i64, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced>;
+    /// Save the GA states of several runs (of any studies) in one durable commit (group
+    /// commit: one disk flush for every run that finished a generation meanwhile). Each save
+    /// is fenced by its own claim; the results are in the order of `saves`.
+    async fn save_generations(&self, saves: &[GenerationSave], now_ms: i64) -> StoreResult<Vec<Fenced>>;
+    /// Record a run's result (status `done`) and free its claim.
+    async fn finish_run(&self, claim: &Claim, result_json: &str, now_ms: i64) -> StoreResult<Fenced>;
+    /// End a study: record the outcome, remove it from the queue. `Completed` needs the
+    /// assembly claim.
+    async fn end_job(&self, claim: &Claim, end: JobEnd, now_ms: i64) -> StoreResult<Fenced>;
+    /// Give a claim back (graceful shutdown, a cancel): claimable at once. A study none of
+    /// whose units is claimed any more is `queued` again — or `cancelled`, if that was asked.
+    async fn release(&self, claim: &Claim, now_ms: i64) -> StoreResult<()>;
+    /// Give a claim back after a storage failure: claimable after `delay_ms`, the study's
+    /// retry count one higher.
+    async fn retry(&self, claim: &Claim, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced>;
+    /// Mark `cancelled` every study whose cancel was asked for and none of whose units is
+    /// claimed any more (its workers stopped or died); their ids.
+    async fn settle_cancelled(&self, now_ms: i64) -> StoreResult<Vec<i64>>;
+    /// Ids of studies changed by any process, as they change (PostgreSQL's LISTEN/NOTIFY);
+    /// `None` where the backend has no such feed (SQLite: readers poll).
+    async fn watch_changes(&self) -> StoreResult<Option<tokio::sync::mpsc::UnboundedReceiver<i64>>> {
+        Ok(None)
+    }
 
     async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>>;
 }

@@ -18,6 +18,7 @@ use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
 use sqlx::{PgPool, Row};
 
 use super::*;
+use super::queue;
 
 /// PostgreSQL storage.
 #[derive(Clone)]
@@ -125,40 +126,120 @@ async fn lock_trial(tx: &mut PgTx<'_>, id: i64, lock: &str) -> StoreResult<bool>
     Ok(found.is_some())
 }
 
-/// Whether `worker` holds the job of `study_id` now (the fence of every job-side write),
-/// locking the job row with `lock` (`FOR UPDATE` or `FOR SHARE`) until the transaction ends.
-async fn holds_lease(tx: &mut PgTx<'_>, worker: &str, study_id: i64, now_ms: i64, lock: &str) -> StoreResult<bool> {
-    let sql =
-        format!("SELECT 1::bigint FROM jobs WHERE study_id = $1 AND lease_owner = $2 AND lease_expires_at > $3 {lock}");
-    let held: Option<i64> =
-        sqlx::query_scalar(&sql).bind(study_id).bind(worker).bind(now_ms).fetch_optional(&mut **tx).await?;
+/// The row lock a fence takes on what it checks, until the transaction ends.
+#[derive(Clone, Copy)]
+enum Lock {
+    /// For writes of the unit's data (saves): a takeover cannot commit meanwhile.
+    Share,
+    /// For writes of the lease itself (renewal, giving back).
+    Update,
+}
+
+/// Whether `claim` still holds its unit now (the fence of every job-side write), locking the
+/// lease row (a run's in `run_leases`, an assembly's in `jobs`).
+async fn holds(tx: &mut PgTx<'_>, claim: &Claim, now_ms: i64, lock: Lock) -> StoreResult<bool> {
+    let held: Option<i64> = match claim.unit {
+        Unit::Run(run) => {
+            let lock = match lock {
+                Lock::Share => "FOR SHARE OF l",
+                Lock::Update => "FOR UPDATE OF l",
+            };
+            sqlx::query_scalar(&format!("{} {lock}", queue::FENCE_RUN))
+                .bind(claim.study_id)
+                .bind(run)
+                .bind(&claim.worker)
+                .bind(claim.token)
+                .bind(now_ms)
+                .fetch_optional(&mut **tx)
+                .await?
+        }
+        Unit::Assembly => {
+            sqlx::query_scalar(&format!("{} FOR UPDATE", queue::FENCE_ASSEMBLY))
+                .bind(claim.study_id)
+                .bind(&claim.worker)
+                .bind(claim.token)
+                .bind(now_ms)
+                .fetch_optional(&mut **tx)
+                .await?
+        }
+    };
     Ok(held.is_some())
 }
 
-async fn give_back(
-    pool: &PgPool,
-    worker: &str,
-    study_id: i64,
-    now_ms: i64,
-    retry_delay_ms: Option<i64>,
-) -> StoreResult<Fenced> {
+/// Lock study `id`'s job row (first, in every transaction that takes it).
+async fn lock_job(tx: &mut PgTx<'_>, id: i64) -> StoreResult<()> {
+    sqlx::query("SELECT 1 FROM jobs WHERE study_id = $1 FOR UPDATE").bind(id).execute(&mut **tx).await?;
+    Ok(())
+}
+
+/// Announce a change of study `id` to the processes listening (delivered at commit).
+async fn notify(tx: &mut PgTx<'_>, id: i64) -> StoreResult<()> {
+    sqlx::query("SELECT pg_notify($1, $2)").bind(CHANGES_CHANNEL).bind(id.to_string()).execute(&mut **tx).await?;
+    Ok(())
+}
+
+/// A claimed study is running. Its own transaction, after the claim's: a claim holds a lease
+/// row, and the study row is locked only after job rows (see `delete_study`).
+async fn mark_running(pool: &PgPool, id: i64, now_ms: i64) -> StoreResult<()> {
     let mut tx = pool.begin().await?;
-    if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR UPDATE").await? {
+    let changed = sqlx::query(queue::MARK_RUNNING).bind(now_ms).bind(id).execute(&mut *tx).await?;
+    if changed.rows_affected() > 0 {
+        notify(&mut tx, id).await?;
+    }
+    tx.commit().await?;
+    Ok(())
+}
+
+/// What a worker needs to run the unit it just claimed.
+async fn claimed_work(tx: &mut PgTx<'_>, claim: Claim) -> StoreResult<ClaimedWork> {
+    let (config_json, retries): (String, i64) =
+        sqlx::query_as(queue::CLAIMED_STUDY).bind(claim.study_id).fetch_one(&mut **tx).await?;
+    let trial_ids: Vec<i64> = sqlx::query_scalar(queue::TRIAL_IDS).bind(claim.study_id).fetch_all(&mut **tx).await?;
+    let run = match claim.unit {
+        Unit::Run(run) => {
+            let sql = format!(
+                "SELECT {}, ga_state, result FROM ga_runs WHERE study_id = $1 AND run_index = $2",
+                queue::RUN_COLUMNS
+            );
+            let row = sqlx::query(&sql).bind(claim.study_id).bind(run).fetch_one(&mut **tx).await?;
+            Some(ga_run_record(&row)?)
+        }
+        Unit::Assembly => None,
+    };
+    Ok(ClaimedWork { claim, config_json, trial_ids, run, retries })
+}
+
+/// Give `claim`'s unit back if it still holds it: claimable at once (`retry_delay_ms` None),
+/// or after a delay and counted as a retry of the study. A study left with nothing in
+/// flight is `queued` again, or `cancelled` if that was asked for.
+async fn give_back(pool: &PgPool, claim: &Claim, now_ms: i64, retry_delay_ms: Option<i64>) -> StoreResult<Fenced> {
+    let study_id = claim.study_id;
+    let mut tx = pool.begin().await?;
+    lock_job(&mut tx, study_id).await?;
+    if !holds(&mut tx, claim, now_ms, Lock::Update).await? {
         return Ok(Fenced::LeaseLost);
     }
-    sqlx::query(
-        "UPDATE jobs SET lease_owner = NULL, lease_expires_at = $1, retries = retries + $2 WHERE study_id = $3",
-    )
-    .bind(retry_delay_ms.map_or(0, |d| now_ms + d))
-    .bind(i64::from(retry_delay_ms.is_some()))
-    .bind(study_id)
+    let free_from = retry_delay_ms.map_or(0, |d| now_ms + d);
+    match claim.unit {
+        Unit::Run(run) => sqlx::query(queue::FREE_RUN).bind(free_from).bind(study_id).bind(run),
+        Unit::Assembly => sqlx::query(queue::FREE_ASSEMBLY).bind(free_from).bind(study_id),
+    }
     .execute(&mut *tx)
     .await?;
-    sqlx::query("UPDATE studies SET state = 'queued', updated_at = $1 WHERE id = $2 AND state = 'running'")
-        .bind(now_ms)
-        .bind(study_id)
-        .execute(&mut *tx)
-        .await?;
+    if retry_delay_ms.is_some() {
+        sqlx::query(queue::ADD_RETRY).bind(study_id).execute(&mut *tx).await?;
+    }
+    let in_flight: i64 = sqlx::query_scalar(queue::IN_FLIGHT).bind(study_id).bind(now_ms).fetch_one(&mut *tx).await?;
+    if in_flight == 0 {
+        let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(study_id).fetch_one(&mut *tx).await?;
+        if cancel != 0 {
+            sqlx::query(queue::SET_CANCELLED).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
+            sqlx::query(queue::DEQUEUE).bind(study_id).execute(&mut *tx).await?;
+        } else {
+            sqlx::query(queue::SET_QUEUED).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
+        }
+        notify(&mut tx, study_id).await?;
+    }
     tx.commit().await?;
     Ok(Fenced::Written)
 }
@@ -335,6 +416,7 @@ impl Store for PgStore {
             .bind(now)
             .execute(&mut *tx)
             .await?;
+            sqlx::query(queue::INSERT_RUN_LEASE).bind(study_id).bind(run.run_index).execute(&mut *tx).await?;
         }
         sqlx::query("INSERT INTO jobs (study_id, enqueued_at) VALUES ($1, $2)")
             .bind(study_id)
@@ -394,7 +476,8 @@ impl Store for PgStore {
         }
         // A queued study nobody holds is cancelled here and now; one a worker holds (or
         // whose lease merely expired) is flagged, and its worker stops it.
-        let held = lease.is_some_and(|(owner, expires)| owner.is_some() && expires > now_ms);
+        let in_flight: i64 = sqlx::query_scalar(queue::IN_FLIGHT).bind(id).bind(now_ms).fetch_one(&mut *tx).await?;
+        let held = lease.is_some() && in_flight > 0;
         if !held {
             sqlx::query(
                 "UPDATE studies SET state = 'cancelled', cancel_requested = 1, updated_at = $1, finished_at = $1 WHERE id = $2",
@@ -412,228 +495,277 @@ impl Store for PgStore {
                 .await?;
         }
         let study = fetch_study(&mut *tx, id).await?.expect("the study exists in this transaction");
+        notify(&mut tx, id).await?;
         tx.commit().await?;
         Ok(if held { CancelOutcome::Requested(study) } else { CancelOutcome::Cancelled(study) })
     }
 
     async fn delete_study(&self, id: i64) -> StoreResult<bool> {
         let mut tx = self.pool.begin().await?;
-        // The job row first (lock order), then the cascade.
-        sqlx::query("SELECT 1 FROM jobs WHERE study_id = $1 FOR UPDATE").bind(id).execute(&mut *tx).await?;
+        // Lock order: the job row, then the run leases (in run order, as saves take them),
+        // then the cascade.
+        lock_job(&mut tx, id).await?;
+        sqlx::query("SELECT 1 FROM run_leases WHERE study_id = $1 ORDER BY run_index FOR UPDATE")
+            .bind(id)
+            .execute(&mut *tx)
+            .await?;
         let deleted = sqlx::query("DELETE FROM studies WHERE id = $1").bind(id).execute(&mut *tx).await?;
         tx.commit().await?;
         Ok(deleted.rows_affected() == 1)
     }
 
-    async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>> {
+    async fn claim_work(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedWork>> {
+        self.settle_cancelled(now_ms).await?;
         let mut tx = self.pool.begin().await?;
-        let study_id: Option<i64> = sqlx::query_scalar(
-            "SELECT study_id FROM jobs WHERE lease_expires_at <= $1 OR lease_owner = $2 \
-             ORDER BY CASE WHEN lease_owner = $2 THEN 0 ELSE 1 END, enqueued_at, study_id \
-             LIMIT 1 FOR UPDATE SKIP LOCKED",
-        )
-        .bind(now_ms)
-        .bind(worker)
-        .fetch_optional(&mut *tx)
-        .await?;
-        let Some(study_id) = study_id else {
-            return Ok(None);
+        let sql = format!("{} FOR UPDATE OF j SKIP LOCKED", queue::ASSEMBLY_CANDIDATE);
+        let assembly: Option<i64> = sqlx::query_scalar(&sql).bind(now_ms).fetch_optional(&mut *tx).await?;
+        let claim = match assembly {
+            Some(study_id) => {
+                let (token, _): (i64, i64) = sqlx::query_as(queue::CLAIM_ASSEMBLY)
+                    .bind(worker)
+                    .bind(now_ms + lease_ms)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .fetch_one(&mut *tx)
+                    .await?;
+                Claim { study_id, unit: Unit::Assembly, worker: worker.to_string(), token }
+            }
+            None => {
+                let sql = format!("{} FOR UPDATE OF l SKIP LOCKED", queue::RUN_CANDIDATE);
+                let run: Option<(i64, i64)> = sqlx::query_as(&sql).bind(now_ms).fetch_optional(&mut *tx).await?;
+                let Some((study_id, run_index)) = run else {
+                    return Ok(None);
+                };
+                let token: i64 = sqlx::query_scalar(queue::CLAIM_RUN)
+                    .bind(worker)
+                    .bind(now_ms + lease_ms)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .bind(run_index)
+                    .fetch_one(&mut *tx)
+                    .await?;
+                Claim { study_id, unit: Unit::Run(run_index), worker: worker.to_string(), token }
+            }
         };
-        let (claims, retries): (i64, i64) = sqlx::query_as(
-            "UPDATE jobs SET lease_owner = $1, lease_expires_at = $2, heartbeat_at = $3, claims = claims + 1 \
-             WHERE study_id = $4 RETURNING claims, retries",
-        )
-        .bind(worker)
-        .bind(now_ms + lease_ms)
-        .bind(now_ms)
-        .bind(study_id)
-        .fetch_one(&mut *tx)
-        .await?;
-        let config_json: String = sqlx::query_scalar(
-            "UPDATE studies SET state = 'running', updated_at = $1, started_at = coalesce(started_at, $1) \
-             WHERE id = $2 RETURNING config",
-        )
-        .bind(now_ms)
-        .bind(study_id)
-        .fetch_one(&mut *tx)
-        .await?;
-        let trial_ids: Vec<i64> =
-            sqlx::query_scalar("SELECT trial_id FROM study_trials WHERE study_id = $1 ORDER BY position")
-                .bind(study_id)
-                .fetch_all(&mut *tx)
-                .await?;
+        let work = claimed_work(&mut tx, claim).await?;
         tx.commit().await?;
-        Ok(Some(ClaimedJob { study_id, config_json, trial_ids, claims, retries }))
+        mark_running(&self.pool, work.claim.study_id, now_ms).await?;
+        Ok(Some(work))
     }
 
-    async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
+    async fn take_back(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Vec<ClaimedWork>> {
         let mut tx = self.pool.begin().await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR UPDATE").await? {
-            return Ok(Heartbeat::LeaseLost);
-        }
-        sqlx::query("UPDATE jobs SET lease_expires_at = $1, heartbeat_at = $2 WHERE study_id = $3")
+        // Lock order: job rows before run leases.
+        let assemblies: Vec<(i64, i64)> = sqlx::query_as(queue::TAKE_BACK_ASSEMBLIES)
+            .bind(worker)
             .bind(now_ms + lease_ms)
             .bind(now_ms)
-            .bind(study_id)
-            .execute(&mut *tx)
+            .fetch_all(&mut *tx)
             .await?;
-        let cancel: i64 = sqlx::query_scalar("SELECT cancel_requested FROM studies WHERE id = $1")
-            .bind(study_id)
-            .fetch_one(&mut *tx)
+        let runs: Vec<(i64, i64, i64)> = sqlx::query_as(queue::TAKE_BACK_RUNS)
+            .bind(worker)
+            .bind(now_ms + lease_ms)
+            .bind(now_ms)
+            .fetch_all(&mut *tx)
             .await?;
+        let claims = taken_back(worker, assemblies, runs);
+        let mut out = Vec::with_capacity(claims.len());
+        for claim in claims {
+            out.push(claimed_work(&mut tx, claim).await?);
+        }
+        tx.commit().await?;
+        for work in &out {
+            mark_running(&self.pool, work.claim.study_id, now_ms).await?;
+        }
+        Ok(out)
+    }
+
+    async fn heartbeat(&self, claim: &Claim, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
+        let mut tx = self.pool.begin().await?;
+        if !holds(&mut tx, claim, now_ms, Lock::Update).await? {
+            return Ok(Heartbeat::LeaseLost);
+        }
+        let renew = match claim.unit {
+            Unit::Run(run) => sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run),
+            Unit::Assembly => sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id),
+        };
+        renew.execute(&mut *tx).await?;
+        let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(claim.study_id).fetch_one(&mut *tx).await?;
         tx.commit().await?;
         Ok(Heartbeat::Renewed { cancel_requested: cancel != 0 })
     }
 
-    async fn start_run(
-        &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
-        resumed_from: Option<i64>,
-        now_ms: i64,
-    ) -> StoreResult<Fenced> {
+    async fn start_run(&self, claim: &Claim, resumed_from: Option<i64>, now_ms: i64) -> StoreResult<Fenced> {
+        let Unit::Run(run) = claim.unit else { return Ok(Fenced::LeaseLost) };
         let mut tx = self.pool.begin().await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR SHARE").await? {
+        if !holds(&mut tx, claim, now_ms, Lock::Share).await? {
             return Ok(Fenced::LeaseLost);
         }
-        sqlx::query(
-            "UPDATE ga_runs SET attempts = attempts + 1, resumed_from = $1, updated_at = $2 \
-             WHERE study_id = $3 AND run_index = $4 AND status != 'done'",
-        )
-        .bind(resumed_from)
-        .bind(now_ms)
-        .bind(study_id)
-        .bind(run_index)
-        .execute(&mut *tx)
-        .await?;
+        sqlx::query(queue::START_RUN)
+            .bind(resumed_from)
+            .bind(now_ms)
+            .bind(claim.study_id)
+            .bind(run)
+            .execute(&mut *tx)
+            .await?;
+        notify(&mut tx, claim.study_id).await?;
         tx.commit().await?;
         Ok(Fenced::Written)
     }
 
-    // One transaction (one commit) for the batch, fenced once by a share lock on the job
-    // row: a takeover's claim cannot commit until this batch has.
-    async fn save_generations(
-        &self,
-        worker: &str,
-        study_id: i64,
-        saves: &[GenerationSave],
-        now_ms: i64,
-    ) -> StoreResult<Vec<Fenced>> {
+    // One transaction (one commit) for the batch, each save fenced by a share lock on its
+    // run's lease: a takeover's claim cannot commit until this batch has. Saves are taken in
+    // (study, run) order, the order in which every transaction locks lease rows.
+    async fn save_generations(&self, saves: &[GenerationSave], now_ms: i64) -> StoreResult<Vec<Fenced>> {
+        let mut order: Vec<usize> = (0..saves.len()).collect();
+        order.sort_by_key(|&i| (saves[i].claim.study_id, saves[i].claim.unit_index()));
+        let mut out = vec![Fenced::LeaseLost; saves.len()];
+        let mut studies: Vec<i64> = Vec::new();
         let mut tx = self.pool.begin().await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR SHARE").await? {
-            return Ok(vec![Fenced::LeaseLost; saves.len()]);
+        for i in order {
+            let save = &saves[i];
+            let Unit::Run(run) = save.claim.unit else { continue };
+            if !holds(&mut tx, &save.claim, now_ms, Lock::Share).await? {
+                continue;
+            }
+            let done = sqlx::query(queue::SAVE_GENERATION)
+                .bind(save.generation)
+                .bind(&save.ga_state_json)
+                .bind(now_ms)
+                .bind(save.claim.study_id)
+                .bind(run)
+                .execute(&mut *tx)
+                .await?;
+            if done.rows_affected() == 1 {
+                out[i] = Fenced::Written;
+                if studies.last() != Some(&save.claim.study_id) {
+                    studies.push(save.claim.study_id);
+                }
+            }
         }
-        let mut out = Vec::with_capacity(saves.len());
-        for save in saves {
-            let done = sqlx::query(
-                "UPDATE ga_runs SET status = 'running', generation = $1, ga_state = $2, updated_at = $3 \
-                 WHERE study_id = $4 AND run_index = $5 AND status != 'done'",
-            )
-            .bind(save.generation)
-            .bind(&save.ga_state_json)
-            .bind(now_ms)
-            .bind(study_id)
-            .bind(save.run_index)
-            .execute(&mut *tx)
-            .await?;
-            out.push(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost });
+        for &id in &studies {
+            notify(&mut tx, id).await?;
         }
         tx.commit().await?;
         Ok(out)
     }
 
-    async fn finish_run(
-        &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
-        result_json: &str,
-        now_ms: i64,
-    ) -> StoreResult<Fenced> {
+    async fn finish_run(&self, claim: &Claim, result_json: &str, now_ms: i64) -> StoreResult<Fenced> {
+        let Unit::Run(run) = claim.unit else { return Ok(Fenced::LeaseLost) };
         let mut tx = self.pool.begin().await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR SHARE").await? {
+        if !holds(&mut tx, claim, now_ms, Lock::Update).await? {
             return Ok(Fenced::LeaseLost);
         }
-        // The final GA state is inside the result; the separate copy is no longer needed.
-        let done = sqlx::query(
-            "UPDATE ga_runs SET status = 'done', result = $1, ga_state = NULL, updated_at = $2 \
-             WHERE study_id = $3 AND run_index = $4 AND status != 'done'",
-        )
-        .bind(result_json)
-        .bind(now_ms)
-        .bind(study_id)
-        .bind(run_index)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost })
-    }
-
-    async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
-        let mut tx = self.pool.begin().await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms, "FOR UPDATE").await? {
+        let done = sqlx::query(queue::FINISH_RUN)
+            .bind(result_json)
+            .bind(now_ms)
+            .bind(claim.study_id)
+            .bind(run)
+            .execute(&mut *tx)
+            .await?;
+        if done.rows_affected() != 1 {
             return Ok(Fenced::LeaseLost);
         }
-        match end {
-            JobEnd::Completed { result_json, parameter_sets } => {
-                sqlx::query(
-                    "UPDATE studies SET state = 'completed', result = $1, updated_at = $2, finished_at = $2 WHERE id = $3",
-                )
-                .bind(&result_json)
-                .bind(now_ms)
-                .bind(study_id)
-                .execute(&mut *tx)
-                .await?;
-                for p in &parameter_sets {
-                    sqlx::query(
-                        "INSERT INTO parameter_sets (study_id, run_index, trial_id, trial_name, filter, calibration, \
-                         start_point, training_rmse_deg, segments, parameter_set) \
-                         VALUES ($1, $2, $3, $4, $5, $6, $7, $8, $9, $10)",
-                    )
-                    .bind(study_id)
-                    .bind(p.run_index)
-                    .bind(p.trial_id)
-                    .bind(&p.trial_name)
-                    .bind(&p.filter)
-                    .bind(&p.calibration)
-                    .bind(p.start_point)
-                    .bind(p.training_rmse_deg)
-                    .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
-                    .bind(p.parameter_set.to_string())
-                    .execute(&mut *tx)
-                    .await?;
-                }
-            }
-            JobEnd::Failed { error } => {
-                sqlx::query(
-                    "UPDATE studies SET state = 'failed', error = $1, updated_at = $2, finished_at = $2 WHERE id = $3",
-                )
-                .bind(error)
-                .bind(now_ms)
-                .bind(study_id)
-                .execute(&mut *tx)
-                .await?;
-            }
-            JobEnd::Cancelled => {
-                sqlx::query("UPDATE studies SET state = 'cancelled', updated_at = $1, finished_at = $1 WHERE id = $2")
-                    .bind(now_ms)
-                    .bind(study_id)
-                    .execute(&mut *tx)
-                    .await?;
-            }
-        }
-        sqlx::query("DELETE FROM jobs WHERE study_id = $1").bind(study_id).execute(&mut *tx).await?;
+        sqlx::query(queue::FREE_RUN).bind(0_i64).bind(claim.study_id).bind(run).execute(&mut *tx).await?;
+        notify(&mut tx, claim.study_id).await?;
         tx.commit().await?;
         Ok(Fenced::Written)
     }
 
-    async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()> {
-        give_back(&self.pool, worker, study_id, now_ms, None).await.map(|_| ())
+    async fn end_job(&self, claim: &Claim, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
+        if matches!(end, JobEnd::Completed { .. }) && claim.unit != Unit::Assembly {
+            return Ok(Fenced::LeaseLost);
+        }
+        let study_id = claim.study_id;
+        let mut tx = self.pool.begin().await?;
+        // Lock order: the job row, then the lease (for a run's claim), then the study.
+        lock_job(&mut tx, study_id).await?;
+        if !holds(&mut tx, claim, now_ms, Lock::Share).await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        match end {
+            JobEnd::Completed { result_json, parameter_sets } => {
+                sqlx::query(queue::SET_COMPLETED)
+                    .bind(&result_json)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .execute(&mut *tx)
+                    .await?;
+                for p in &parameter_sets {
+                    sqlx::query(queue::INSERT_PARAMETER_SET)
+                        .bind(study_id)
+                        .bind(p.run_index)
+                        .bind(p.trial_id)
+                        .bind(&p.trial_name)
+                        .bind(&p.filter)
+                        .bind(&p.calibration)
+                        .bind(p.start_point)
+                        .bind(p.training_rmse_deg)
+                        .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
+                        .bind(p.parameter_set.to_string())
+                        .execute(&mut *tx)
+                        .await?;
+                }
+            }
+            JobEnd::Failed { error } => {
+                sqlx::query(queue::SET_FAILED).bind(error).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
+            }
+        }
+        sqlx::query(queue::DEQUEUE).bind(study_id).execute(&mut *tx).await?;
+        notify(&mut tx, study_id).await?;
+        tx.commit().await?;
+        Ok(Fenced::Written)
     }
 
-    async fn retry_job(&self, worker: &str, study_id: i64, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
-        give_back(&self.pool, worker, study_id, now_ms, Some(delay_ms)).await
+    async fn release(&self, claim: &Claim, now_ms: i64) -> StoreResult<()> {
+        give_back(&self.pool, claim, now_ms, None).await.map(|_| ())
+    }
+
+    async fn retry(&self, claim: &Claim, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
+        give_back(&self.pool, claim, now_ms, Some(delay_ms)).await
+    }
+
+    async fn settle_cancelled(&self, now_ms: i64) -> StoreResult<Vec<i64>> {
+        // A read first: row locks only when there is something to settle.
+        let idle: Vec<i64> = sqlx::query_scalar(queue::CANCELLED_IDLE).bind(now_ms).fetch_all(&self.pool).await?;
+        if idle.is_empty() {
+            return Ok(idle);
+        }
+        let mut tx = self.pool.begin().await?;
+        let sql = format!("{} FOR UPDATE OF j SKIP LOCKED", queue::CANCELLED_IDLE);
+        let idle: Vec<i64> = sqlx::query_scalar(&sql).bind(now_ms).fetch_all(&mut *tx).await?;
+        for &id in &idle {
+            sqlx::query(queue::SET_CANCELLED).bind(now_ms).bind(id).execute(&mut *tx).await?;
+            sqlx::query(queue::DEQUEUE).bind(id).execute(&mut *tx).await?;
+            notify(&mut tx, id).await?;
+        }
+        tx.commit().await?;
+        Ok(idle)
+    }
+
+    async fn watch_changes(&self) -> StoreResult<Option<tokio::sync::mpsc::UnboundedReceiver<i64>>> {
+        let mut listener = sqlx::postgres::PgListener::connect_with(&self.pool).await?;
+        listener.listen(CHANGES_CHANNEL).await?;
+        let (sender, receiver) = tokio::sync::mpsc::unbounded_channel();
+        tokio::spawn(async move {
+            loop {
+                match listener.recv().await {
+                    Ok(n) => {
+                        let Ok(id) = n.payload().parse::<i64>() else { continue };
+                        if sender.send(id).is_err() {
+                            break; // nobody listens any more
+                        }
+                    }
+                    // The listener reconnects at its next recv; notifications meanwhile are
+                    // lost, which the readers' polling covers.
+                    Err(e) => {
+                        tracing::warn!(error = %e, "listening for study changes failed; reconnecting");
+                        tokio::time::sleep(Duration::from_secs(1)).await;
+                    }
+                }
+            }
+        });
+        Ok(Some(receiver))
     }
 
     async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>> {

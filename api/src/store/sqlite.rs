@@ -17,6 +17,7 @@ use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, S
 use sqlx::{Row, SqlitePool};
 
 use super::*;
+use super::queue;
 
 /// SQLite storage.
 #[derive(Clone)]
@@ -179,49 +180,102 @@ async fn trial_exists(tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>, id: i64) -> 
     Ok(found.is_some())
 }
 
-/// Whether `worker` holds the job of `study_id` now (the fence of every job-side write).
-async fn holds_lease(
-    tx: &mut sqlx::Transaction<'_, sqlx::Sqlite>,
-    worker: &str,
-    study_id: i64,
-    now_ms: i64,
-) -> StoreResult<bool> {
-    let held: Option<i64> =
-        sqlx::query_scalar("SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?")
-            .bind(study_id)
-            .bind(worker)
-            .bind(now_ms)
-            .fetch_optional(&mut **tx)
-            .await?;
+type SqliteTx<'c> = sqlx::Transaction<'c, sqlx::Sqlite>;
+
+/// Whether `claim` still holds its unit now (the fence of every job-side write).
+async fn holds(tx: &mut SqliteTx<'_>, claim: &Claim, now_ms: i64) -> StoreResult<bool> {
+    let held: Option<i64> = match claim.unit {
+        Unit::Run(run) => {
+            sqlx::query_scalar(queue::FENCE_RUN)
+                .bind(claim.study_id)
+                .bind(run)
+                .bind(&claim.worker)
+                .bind(claim.token)
+                .bind(now_ms)
+                .fetch_optional(&mut **tx)
+                .await?
+        }
+        Unit::Assembly => {
+            sqlx::query_scalar(queue::FENCE_ASSEMBLY)
+                .bind(claim.study_id)
+                .bind(&claim.worker)
+                .bind(claim.token)
+                .bind(now_ms)
+                .fetch_optional(&mut **tx)
+                .await?
+        }
+    };
     Ok(held.is_some())
 }
 
-/// Give the job of `study_id` back to the queue (state `queued`, no owner) if `worker` holds
-/// it: claimable at once (`retry_delay_ms` None), or after a delay and counted as a retry.
-async fn give_back(
-    pool: &SqlitePool,
-    worker: &str,
-    study_id: i64,
-    now_ms: i64,
-    retry_delay_ms: Option<i64>,
-) -> StoreResult<Fenced> {
+/// What a worker needs to run the unit it just claimed; marks the study running.
+async fn claimed_work(tx: &mut SqliteTx<'_>, claim: Claim, now_ms: i64) -> StoreResult<ClaimedWork> {
+    sqlx::query(queue::MARK_RUNNING).bind(now_ms).bind(claim.study_id).execute(&mut **tx).await?;
+    let (config_json, retries): (String, i64) =
+        sqlx::query_as(queue::CLAIMED_STUDY).bind(claim.study_id).fetch_one(&mut **tx).await?;
+    let trial_ids: Vec<i64> = sqlx::query_scalar(queue::TRIAL_IDS).bind(claim.study_id).fetch_all(&mut **tx).await?;
+    let run = match claim.unit {
+        Unit::Run(run) => {
+            let sql = format!(
+                "SELECT {}, ga_state, result FROM ga_runs WHERE study_id = $1 AND run_index = $2",
+                queue::RUN_COLUMNS
+            );
+            let row = sqlx::query(&sql).bind(claim.study_id).bind(run).fetch_one(&mut **tx).await?;
+            Some(ga_run_record(&row)?)
+        }
+        Unit::Assembly => None,
+    };
+    Ok(ClaimedWork { claim, config_json, trial_ids, run, retries })
+}
+
+/// Give `claim`'s unit back if it still holds it: claimable at once (`retry_delay_ms` None),
+/// or after a delay and counted as a retry of the study. A study left with nothing in
+/// flight is `queued` again, or `cancelled` if that was asked for.
+async fn give_back(pool: &SqlitePool, claim: &Claim, now_ms: i64, retry_delay_ms: Option<i64>) -> StoreResult<Fenced> {
     let mut tx = pool.begin_with(BEGIN_WRITE).await?;
-    if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+    if !holds(&mut tx, claim, now_ms).await? {
         return Ok(Fenced::LeaseLost);
     }
-    sqlx::query("UPDATE jobs SET lease_owner = NULL, lease_expires_at = ?, retries = retries + ? WHERE study_id = ?")
-        .bind(retry_delay_ms.map_or(0, |d| now_ms + d))
-        .bind(i64::from(retry_delay_ms.is_some()))
-        .bind(study_id)
-        .execute(&mut *tx)
-        .await?;
-    sqlx::query("UPDATE studies SET state = 'queued', updated_at = ? WHERE id = ? AND state = 'running'")
-        .bind(now_ms)
-        .bind(study_id)
-        .execute(&mut *tx)
-        .await?;
+    let study_id = claim.study_id;
+    let free_from = retry_delay_ms.map_or(0, |d| now_ms + d);
+    match claim.unit {
+        Unit::Run(run) => sqlx::query(queue::FREE_RUN).bind(free_from).bind(study_id).bind(run),
+        Unit::Assembly => sqlx::query(queue::FREE_ASSEMBLY).bind(free_from).bind(study_id),
+    }
+    .execute(&mut *tx)
+    .await?;
+    if retry_delay_ms.is_some() {
+        sqlx::query(queue::ADD_RETRY).bind(study_id).execute(&mut *tx).await?;
+    }
+    let in_flight: i64 = sqlx::query_scalar(queue::IN_FLIGHT).bind(study_id).bind(now_ms).fetch_one(&mut *tx).await?;
+    if in_flight == 0 {
+        let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(study_id).fetch_one(&mut *tx).await?;
+        if cancel != 0 {
+            sqlx::query(queue::SET_CANCELLED).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
+            sqlx::query(queue::DEQUEUE).bind(study_id).execute(&mut *tx).await?;
+        } else {
+            sqlx::query(queue::SET_QUEUED).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
+        }
+    }
     tx.commit().await?;
     Ok(Fenced::Written)
+}
+
+fn ga_run_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<GaRunRecord> {
+    Ok(GaRunRecord {
+        run_index: row.try_get("run_index")?,
+        trial_index: row.try_get("trial_index")?,
+        filter: row.try_get("filter")?,
+        calibration: row.try_get("calibration")?,
+        start_point: row.try_get("start_point")?,
+        status: RunStatus::parse(&row.try_get::<String, _>("status")?)?,
+        generation: row.try_get("generation")?,
+        attempts: row.try_get("attempts")?,
+        resumed_from: row.try_get("resumed_from")?,
+        updated_at: row.try_get("updated_at")?,
+        ga_state: row.try_get("ga_state")?,
+        result: row.try_get("result")?,
+    })
 }
 
 #[async_trait::async_trait]
@@ -358,6 +412,7 @@ impl Store for SqliteStore {
             .bind(now)
             .execute(&mut *tx)
             .await?;
+            sqlx::query(queue::INSERT_RUN_LEASE).bind(study_id).bind(run.run_index).execute(&mut *tx).await?;
         }
         sqlx::query("INSERT INTO jobs (study_id, enqueued_at) VALUES (?, ?)")
             .bind(study_id)
@@ -392,28 +447,7 @@ impl Store for SqliteStore {
             "SELECT run_index, trial_index, filter, calibration, start_point, status, generation, attempts, \
              resumed_from, updated_at, {documents} FROM ga_runs WHERE study_id = ? ORDER BY run_index"
         );
-        sqlx::query(&sql)
-            .bind(study_id)
-            .fetch_all(&self.pool)
-            .await?
-            .iter()
-            .map(|row| {
-                Ok(GaRunRecord {
-                    run_index: row.try_get("run_index")?,
-                    trial_index: row.try_get("trial_index")?,
-                    filter: row.try_get("filter")?,
-                    calibration: row.try_get("calibration")?,
-                    start_point: row.try_get("start_point")?,
-                    status: RunStatus::parse(&row.try_get::<String, _>("status")?)?,
-                    generation: row.try_get("generation")?,
-                    attempts: row.try_get("attempts")?,
-                    resumed_from: row.try_get("resumed_from")?,
-                    updated_at: row.try_get("updated_at")?,
-                    ga_state: row.try_get("ga_state")?,
-                    result: row.try_get("result")?,
-                })
-            })
-            .collect()
+        sqlx::query(&sql).bind(study_id).fetch_all(&self.pool).await?.iter().map(ga_run_record).collect()
     }
 
     async fn request_cancel(&self, id: i64, now_ms: i64) -> StoreResult<CancelOutcome> {
@@ -426,14 +460,8 @@ impl Store for SqliteStore {
         }
         // A queued study nobody holds is cancelled here and now; one a worker holds (or
         // whose lease merely expired) is flagged, and its worker stops it.
-        let held: Option<i64> = sqlx::query_scalar(
-            "SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner IS NOT NULL AND lease_expires_at > ?",
-        )
-        .bind(id)
-        .bind(now_ms)
-        .fetch_optional(&mut *tx)
-        .await?;
-        let outcome_is_immediate = held.is_none();
+        let in_flight: i64 = sqlx::query_scalar(queue::IN_FLIGHT).bind(id).bind(now_ms).fetch_one(&mut *tx).await?;
+        let outcome_is_immediate = in_flight == 0;
         if outcome_is_immediate {
             sqlx::query(
                 "UPDATE studies SET state = 'cancelled', cancel_requested = 1, updated_at = ?, finished_at = ? WHERE id = ?",
@@ -464,221 +492,212 @@ impl Store for SqliteStore {
         Ok(deleted.rows_affected() == 1)
     }
 
-    async fn claim_job(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedJob>> {
+    async fn claim_work(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedWork>> {
+        self.settle_cancelled(now_ms).await?;
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        let row = sqlx::query(
-            "SELECT j.study_id, s.config FROM jobs j JOIN studies s ON s.id = j.study_id \
-             WHERE j.lease_expires_at <= ? OR j.lease_owner = ? \
-             ORDER BY CASE WHEN j.lease_owner = ? THEN 0 ELSE 1 END, j.enqueued_at, j.study_id LIMIT 1",
-        )
-        .bind(now_ms)
-        .bind(worker)
-        .bind(worker)
-        .fetch_optional(&mut *tx)
-        .await?;
-        let Some(row) = row else {
-            return Ok(None);
+        let assembly: Option<i64> =
+            sqlx::query_scalar(queue::ASSEMBLY_CANDIDATE).bind(now_ms).fetch_optional(&mut *tx).await?;
+        let claim = match assembly {
+            Some(study_id) => {
+                let (token, _): (i64, i64) = sqlx::query_as(queue::CLAIM_ASSEMBLY)
+                    .bind(worker)
+                    .bind(now_ms + lease_ms)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .fetch_one(&mut *tx)
+                    .await?;
+                Claim { study_id, unit: Unit::Assembly, worker: worker.to_string(), token }
+            }
+            None => {
+                let run: Option<(i64, i64)> =
+                    sqlx::query_as(queue::RUN_CANDIDATE).bind(now_ms).fetch_optional(&mut *tx).await?;
+                let Some((study_id, run_index)) = run else {
+                    return Ok(None);
+                };
+                let token: i64 = sqlx::query_scalar(queue::CLAIM_RUN)
+                    .bind(worker)
+                    .bind(now_ms + lease_ms)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .bind(run_index)
+                    .fetch_one(&mut *tx)
+                    .await?;
+                Claim { study_id, unit: Unit::Run(run_index), worker: worker.to_string(), token }
+            }
         };
-        let study_id: i64 = row.try_get("study_id")?;
-        let config_json: String = row.try_get("config")?;
-        let (claims, retries): (i64, i64) = sqlx::query_as(
-            "UPDATE jobs SET lease_owner = ?, lease_expires_at = ?, heartbeat_at = ?, claims = claims + 1 \
-             WHERE study_id = ? RETURNING claims, retries",
-        )
-        .bind(worker)
-        .bind(now_ms + lease_ms)
-        .bind(now_ms)
-        .bind(study_id)
-        .fetch_one(&mut *tx)
-        .await?;
-        sqlx::query(
-            "UPDATE studies SET state = 'running', updated_at = ?, started_at = coalesce(started_at, ?) WHERE id = ?",
-        )
-        .bind(now_ms)
-        .bind(now_ms)
-        .bind(study_id)
-        .execute(&mut *tx)
-        .await?;
-        let trial_ids: Vec<i64> =
-            sqlx::query_scalar("SELECT trial_id FROM study_trials WHERE study_id = ? ORDER BY position")
-                .bind(study_id)
-                .fetch_all(&mut *tx)
-                .await?;
+        let work = claimed_work(&mut tx, claim, now_ms).await?;
         tx.commit().await?;
-        Ok(Some(ClaimedJob { study_id, config_json, trial_ids, claims, retries }))
+        Ok(Some(work))
     }
 
-    async fn heartbeat(&self, worker: &str, study_id: i64, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
+    async fn take_back(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Vec<ClaimedWork>> {
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
-            return Ok(Heartbeat::LeaseLost);
-        }
-        sqlx::query("UPDATE jobs SET lease_expires_at = ?, heartbeat_at = ? WHERE study_id = ?")
+        let assemblies: Vec<(i64, i64)> = sqlx::query_as(queue::TAKE_BACK_ASSEMBLIES)
+            .bind(worker)
             .bind(now_ms + lease_ms)
             .bind(now_ms)
-            .bind(study_id)
-            .execute(&mut *tx)
+            .fetch_all(&mut *tx)
             .await?;
-        let cancel: i64 = sqlx::query_scalar("SELECT cancel_requested FROM studies WHERE id = ?")
-            .bind(study_id)
-            .fetch_one(&mut *tx)
+        let runs: Vec<(i64, i64, i64)> = sqlx::query_as(queue::TAKE_BACK_RUNS)
+            .bind(worker)
+            .bind(now_ms + lease_ms)
+            .bind(now_ms)
+            .fetch_all(&mut *tx)
             .await?;
+        let claims = taken_back(worker, assemblies, runs);
+        let mut out = Vec::with_capacity(claims.len());
+        for claim in claims {
+            out.push(claimed_work(&mut tx, claim, now_ms).await?);
+        }
+        tx.commit().await?;
+        Ok(out)
+    }
+
+    async fn heartbeat(&self, claim: &Claim, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds(&mut tx, claim, now_ms).await? {
+            return Ok(Heartbeat::LeaseLost);
+        }
+        let renew = match claim.unit {
+            Unit::Run(run) => sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run),
+            Unit::Assembly => sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id),
+        };
+        renew.execute(&mut *tx).await?;
+        let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(claim.study_id).fetch_one(&mut *tx).await?;
         tx.commit().await?;
         Ok(Heartbeat::Renewed { cancel_requested: cancel != 0 })
     }
 
-    async fn start_run(
-        &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
-        resumed_from: Option<i64>,
-        now_ms: i64,
-    ) -> StoreResult<Fenced> {
+    async fn start_run(&self, claim: &Claim, resumed_from: Option<i64>, now_ms: i64) -> StoreResult<Fenced> {
+        let Unit::Run(run) = claim.unit else { return Ok(Fenced::LeaseLost) };
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+        if !holds(&mut tx, claim, now_ms).await? {
             return Ok(Fenced::LeaseLost);
         }
-        sqlx::query(
-            "UPDATE ga_runs SET attempts = attempts + 1, resumed_from = ?, updated_at = ? \
-             WHERE study_id = ? AND run_index = ? AND status != 'done'",
-        )
-        .bind(resumed_from)
-        .bind(now_ms)
-        .bind(study_id)
-        .bind(run_index)
-        .execute(&mut *tx)
-        .await?;
+        sqlx::query(queue::START_RUN)
+            .bind(resumed_from)
+            .bind(now_ms)
+            .bind(claim.study_id)
+            .bind(run)
+            .execute(&mut *tx)
+            .await?;
         tx.commit().await?;
         Ok(Fenced::Written)
     }
 
-    // One transaction for the batch (one flush); each UPDATE fenced by the lease in its
-    // WHERE clause. It runs after every generation of every GA run, so it is kept to single
-    // statements.
-    async fn save_generations(
-        &self,
-        worker: &str,
-        study_id: i64,
-        saves: &[GenerationSave],
-        now_ms: i64,
-    ) -> StoreResult<Vec<Fenced>> {
+    // One transaction for the batch (one flush). It runs after every generation of every GA
+    // run, so each save is two small statements.
+    async fn save_generations(&self, saves: &[GenerationSave], now_ms: i64) -> StoreResult<Vec<Fenced>> {
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
         let mut out = Vec::with_capacity(saves.len());
         for save in saves {
-            let done = sqlx::query(
-                "UPDATE ga_runs SET status = 'running', generation = ?, ga_state = ?, updated_at = ? \
-                 WHERE study_id = ? AND run_index = ? AND status != 'done' AND EXISTS \
-                   (SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?)",
-            )
-            .bind(save.generation)
-            .bind(&save.ga_state_json)
-            .bind(now_ms)
-            .bind(study_id)
-            .bind(save.run_index)
-            .bind(study_id)
-            .bind(worker)
-            .bind(now_ms)
-            .execute(&mut *tx)
-            .await?;
+            let Unit::Run(run) = save.claim.unit else {
+                out.push(Fenced::LeaseLost);
+                continue;
+            };
+            if !holds(&mut tx, &save.claim, now_ms).await? {
+                out.push(Fenced::LeaseLost);
+                continue;
+            }
+            let done = sqlx::query(queue::SAVE_GENERATION)
+                .bind(save.generation)
+                .bind(&save.ga_state_json)
+                .bind(now_ms)
+                .bind(save.claim.study_id)
+                .bind(run)
+                .execute(&mut *tx)
+                .await?;
             out.push(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost });
         }
         tx.commit().await?;
         Ok(out)
     }
 
-    async fn finish_run(
-        &self,
-        worker: &str,
-        study_id: i64,
-        run_index: i64,
-        result_json: &str,
-        now_ms: i64,
-    ) -> StoreResult<Fenced> {
-        // The final GA state is inside the result; the separate copy is no longer needed.
-        let done = sqlx::query(
-            "UPDATE ga_runs SET status = 'done', result = ?, ga_state = NULL, updated_at = ? \
-             WHERE study_id = ? AND run_index = ? AND status != 'done' AND EXISTS \
-               (SELECT 1 FROM jobs WHERE study_id = ? AND lease_owner = ? AND lease_expires_at > ?)",
-        )
-        .bind(result_json)
-        .bind(now_ms)
-        .bind(study_id)
-        .bind(run_index)
-        .bind(study_id)
-        .bind(worker)
-        .bind(now_ms)
-        .execute(&self.pool)
-        .await?;
-        Ok(if done.rows_affected() == 1 { Fenced::Written } else { Fenced::LeaseLost })
-    }
-
-    async fn end_job(&self, worker: &str, study_id: i64, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
+    async fn finish_run(&self, claim: &Claim, result_json: &str, now_ms: i64) -> StoreResult<Fenced> {
+        let Unit::Run(run) = claim.unit else { return Ok(Fenced::LeaseLost) };
         let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
-        if !holds_lease(&mut tx, worker, study_id, now_ms).await? {
+        if !holds(&mut tx, claim, now_ms).await? {
             return Ok(Fenced::LeaseLost);
         }
-        match end {
-            JobEnd::Completed { result_json, parameter_sets } => {
-                sqlx::query(
-                    "UPDATE studies SET state = 'completed', result = ?, updated_at = ?, finished_at = ? WHERE id = ?",
-                )
-                .bind(&result_json)
-                .bind(now_ms)
-                .bind(now_ms)
-                .bind(study_id)
-                .execute(&mut *tx)
-                .await?;
-                for p in &parameter_sets {
-                    sqlx::query(
-                        "INSERT INTO parameter_sets (study_id, run_index, trial_id, trial_name, filter, calibration, \
-                         start_point, training_rmse_deg, segments, parameter_set) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                    )
-                    .bind(study_id)
-                    .bind(p.run_index)
-                    .bind(p.trial_id)
-                    .bind(&p.trial_name)
-                    .bind(&p.filter)
-                    .bind(&p.calibration)
-                    .bind(p.start_point)
-                    .bind(p.training_rmse_deg)
-                    .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
-                    .bind(p.parameter_set.to_string())
-                    .execute(&mut *tx)
-                    .await?;
-                }
-            }
-            JobEnd::Failed { error } => {
-                sqlx::query(
-                    "UPDATE studies SET state = 'failed', error = ?, updated_at = ?, finished_at = ? WHERE id = ?",
-                )
-                .bind(error)
-                .bind(now_ms)
-                .bind(now_ms)
-                .bind(study_id)
-                .execute(&mut *tx)
-                .await?;
-            }
-            JobEnd::Cancelled => {
-                sqlx::query("UPDATE studies SET state = 'cancelled', updated_at = ?, finished_at = ? WHERE id = ?")
-                    .bind(now_ms)
-                    .bind(now_ms)
-                    .bind(study_id)
-                    .execute(&mut *tx)
-                    .await?;
-            }
+        let done = sqlx::query(queue::FINISH_RUN)
+            .bind(result_json)
+            .bind(now_ms)
+            .bind(claim.study_id)
+            .bind(run)
+            .execute(&mut *tx)
+            .await?;
+        if done.rows_affected() != 1 {
+            return Ok(Fenced::LeaseLost);
         }
-        sqlx::query("DELETE FROM jobs WHERE study_id = ?").bind(study_id).execute(&mut *tx).await?;
+        sqlx::query(queue::FREE_RUN).bind(0_i64).bind(claim.study_id).bind(run).execute(&mut *tx).await?;
         tx.commit().await?;
         Ok(Fenced::Written)
     }
 
-    async fn release_job(&self, worker: &str, study_id: i64, now_ms: i64) -> StoreResult<()> {
-        give_back(&self.pool, worker, study_id, now_ms, None).await.map(|_| ())
+    async fn end_job(&self, claim: &Claim, end: JobEnd, now_ms: i64) -> StoreResult<Fenced> {
+        if matches!(end, JobEnd::Completed { .. }) && claim.unit != Unit::Assembly {
+            return Ok(Fenced::LeaseLost);
+        }
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        if !holds(&mut tx, claim, now_ms).await? {
+            return Ok(Fenced::LeaseLost);
+        }
+        let study_id = claim.study_id;
+        match end {
+            JobEnd::Completed { result_json, parameter_sets } => {
+                sqlx::query(queue::SET_COMPLETED)
+                    .bind(&result_json)
+                    .bind(now_ms)
+                    .bind(study_id)
+                    .execute(&mut *tx)
+                    .await?;
+                for p in &parameter_sets {
+                    sqlx::query(queue::INSERT_PARAMETER_SET)
+                        .bind(study_id)
+                        .bind(p.run_index)
+                        .bind(p.trial_id)
+                        .bind(&p.trial_name)
+                        .bind(&p.filter)
+                        .bind(&p.calibration)
+                        .bind(p.start_point)
+                        .bind(p.training_rmse_deg)
+                        .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
+                        .bind(p.parameter_set.to_string())
+                        .execute(&mut *tx)
+                        .await?;
+                }
+            }
+            JobEnd::Failed { error } => {
+                sqlx::query(queue::SET_FAILED).bind(error).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
+            }
+        }
+        sqlx::query(queue::DEQUEUE).bind(study_id).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok(Fenced::Written)
     }
 
-    async fn retry_job(&self, worker: &str, study_id: i64, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
-        give_back(&self.pool, worker, study_id, now_ms, Some(delay_ms)).await
+    async fn release(&self, claim: &Claim, now_ms: i64) -> StoreResult<()> {
+        give_back(&self.pool, claim, now_ms, None).await.map(|_| ())
+    }
+
+    async fn retry(&self, claim: &Claim, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
+        give_back(&self.pool, claim, now_ms, Some(delay_ms)).await
+    }
+
+    async fn settle_cancelled(&self, now_ms: i64) -> StoreResult<Vec<i64>> {
+        // A read first: the write lock only when there is something to settle.
+        let idle: Vec<i64> = sqlx::query_scalar(queue::CANCELLED_IDLE).bind(now_ms).fetch_all(&self.pool).await?;
+        if idle.is_empty() {
+            return Ok(idle);
+        }
+        let mut tx = self.pool.begin_with(BEGIN_WRITE).await?;
+        let idle: Vec<i64> = sqlx::query_scalar(queue::CANCELLED_IDLE).bind(now_ms).fetch_all(&mut *tx).await?;
+        for &id in &idle {
+            sqlx::query(queue::SET_CANCELLED).bind(now_ms).bind(id).execute(&mut *tx).await?;
+            sqlx::query(queue::DEQUEUE).bind(id).execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(idle)
     }
 
     async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>> {
