@@ -440,3 +440,33 @@ async fn an_assembly_is_claimed_once_and_only_after_every_run(backend: Backend) 
     assert_eq!(store.end_job(&claimed[0].claim, end.clone(), 2_500).await.unwrap(), Fenced::LeaseLost);
     assert_eq!(store.end_job(&again.claim, end, 2_500).await.unwrap(), Fenced::Written);
 }
+
+/// Live progress across processes (issue 15.3): a second pool stands for another process;
+/// what it commits for a study reaches the first pool's change feed (LISTEN/NOTIFY). SQLite
+/// has no feed (event streams poll it).
+#[tokio::test]
+async fn another_process_s_progress_is_announced_on_postgres() {
+    let sqlite = connect("sqlite::memory:", SyncMode::Full).await.unwrap();
+    assert!(sqlite.watch_changes().await.unwrap().is_none());
+    let Some(db) = PgTestDb::create("another_process_s_progress_is_announced_on_postgres").await else { return };
+    let api = connect(&db.url, SyncMode::Full).await.unwrap();
+    api.migrate().await.unwrap();
+    let mut changes = api.watch_changes().await.unwrap().expect("PostgreSQL has a change feed");
+    let worker = connect(&db.url, SyncMode::Full).await.unwrap();
+    let trial = worker.insert_trial(small_trial("t")).await.unwrap();
+    let id = add_study(&*worker, trial.id, 1).await;
+    let run = claim(&*worker, "w1", 1_000, 60_000).await;
+    let next = |changes: &mut tokio::sync::mpsc::UnboundedReceiver<i64>| {
+        let recv = changes.recv();
+        async move { tokio::time::timeout(std::time::Duration::from_secs(10), recv).await.expect("announced").unwrap() }
+    };
+    assert_eq!(next(&mut changes).await, id, "the study started running");
+    assert_eq!(worker.save_generation(&run.claim, 1, "{}", 1_100).await.unwrap(), Fenced::Written);
+    assert_eq!(next(&mut changes).await, id, "a generation was saved");
+    assert_eq!(worker.finish_run(&run.claim, "{}", 1_200).await.unwrap(), Fenced::Written);
+    assert_eq!(next(&mut changes).await, id, "a run finished");
+    // A write the fence refuses announces nothing.
+    assert_eq!(worker.save_generation(&run.claim, 2, "{}", 1_300).await.unwrap(), Fenced::LeaseLost);
+    let quiet = tokio::time::timeout(std::time::Duration::from_millis(300), changes.recv()).await;
+    assert!(quiet.is_err(), "announced a refused write: {quiet:?}");
+}
