@@ -456,10 +456,6 @@ async fn another_process_s_progress_is_announced_on_postgres() {
     let trial = worker.insert_trial(small_trial("t")).await.unwrap();
     let id = add_study(&*worker, trial.id, 1).await;
     let run = claim(&*worker, "w1", 1_000, 60_000).await;
-    let next = |changes: &mut tokio::sync::mpsc::UnboundedReceiver<i64>| {
-        let recv = changes.recv();
-        async move { tokio::time::timeout(std::time::Duration::from_secs(10), recv).await.expect("announced").unwrap() }
-    };
     assert_eq!(next(&mut changes).await, id, "the study started running");
     assert_eq!(worker.save_generation(&run.claim, 1, "{}", 1_100).await.unwrap(), Fenced::Written);
     assert_eq!(next(&mut changes).await, id, "a generation was saved");
@@ -469,4 +465,9 @@ async fn another_process_s_progress_is_announced_on_postgres() {
     assert_eq!(worker.save_generation(&run.claim, 2, "{}", 1_300).await.unwrap(), Fenced::LeaseLost);
     let quiet = tokio::time::timeout(std::time::Duration::from_millis(300), changes.recv()).await;
     assert!(quiet.is_err(), "announced a refused write: {quiet:?}");
+}
+
+/// The next study id the feed announces (bounded wait).
+async fn next(changes: &mut tokio::sync::mpsc::UnboundedReceiver<i64>) -> i64 {
+    tokio::time::timeout(std::time::Duration::from_secs(10), changes.recv()).await.expect("announced").unwrap()
 }
