@@ -1,21 +1,26 @@
 //! Does the GA tune well? At equal evaluation budgets, compare it with uniform random search
 //! and differential evolution (DE/rand/1/bin) on the bundled trial: for each filter and seed,
-//! tune on the first optimisation window and report the training cost and the mean
-//! validation RMSE over the six validation windows.
+//! tune under the study's objective — by default `pooled`, the mean over every optimisation
+//! window; `window` tunes on the first optimisation window, the paper's — and report the
+//! training cost and the mean validation RMSE over the six validation windows (cold).
 //!
-//! Run: `cargo run --release -p kftune-optimizer --example compare_tuners [SEEDS]`
+//! Run: `cargo run --release -p kftune-optimizer --example compare_tuners [SEEDS] [window|pooled]`
 
 use optimizer::filters::{FilterKind, evaluate};
 use optimizer::ga::alternatives::{differential_evolution, random_search};
-use optimizer::ga::{Cancellation, FilterProblem, GaConfig, GeneticAlgorithm, NoObserver};
+use optimizer::ga::{Cancellation, GaConfig, GeneticAlgorithm, NoObserver, PooledProblem};
 use optimizer::numeric::SeededRng;
 use optimizer::study::result::mean_sd;
-use optimizer::study::{Initialisation, Study, StudyConfig};
+use optimizer::study::{Initialisation, Objective, Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 use statrs::statistics::{Data, Median};
 
 fn main() {
     let seeds: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let objective: Objective = std::env::args().nth(2).map_or(Ok(StudyConfig::default().objective), |s| s.parse()).unwrap_or_else(|e| {
+        eprintln!("{e}");
+        std::process::exit(2)
+    });
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk");
     let trial = import_dir(&dir, &ImportOptions::default()).expect("the bundled trial imports");
     let ga_config = GaConfig::default();
@@ -24,25 +29,27 @@ fn main() {
         "budget: {budget} evaluations per tuning run (the GA's default: population {}, {} generations, {} elites)",
         ga_config.population, ga_config.generations, ga_config.elites
     );
+    println!("objective {}", objective.name());
     println!(
         "{:<10} {:<6} {:<13} {:>10} {:>14} {:>10} {:>10}",
         "filter", "cal", "method", "train", "validation", "± sd", "median"
     );
     for calibration in ["cal1", "cal3"] {
-        for filter in [FilterKind::Local, FilterKind::Matricial, FilterKind::Markovian] {
+        for filter in FilterKind::DEFAULT {
             let config = StudyConfig {
                 filters: vec![filter],
                 calibrations: vec![calibration.into()],
                 initialisation: Initialisation::Cold,
+                objective,
                 ga: ga_config.clone(),
                 ..StudyConfig::default()
             };
             let study = Study::new(vec![trial.clone()], config).expect("valid study");
             let space = study.space(filter);
             let data = study.prepared(0, calibration);
-            let window = study.layout(0).optimisation[0];
-            let problem =
-                FilterProblem { data, space, conventions: study.config.conventions, run: study.run_of(&window) };
+            // The first GA run's training windows: the first optimisation window, or all of them.
+            let windows = study.training_windows(&study.ga_runs()[0]);
+            let problem = PooledProblem { windows, space, conventions: study.config.conventions };
             let validate = |genes: &[f64]| -> f64 {
                 let p = space.params(genes);
                 let v: Vec<f64> = study

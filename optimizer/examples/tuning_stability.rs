@@ -3,9 +3,12 @@
 //! filter the mean training and validation RMSE (over calibrations), their gap, and the
 //! spread (max − min) of the validation mean between seeds.
 //!
-//! Run: `cargo build --release --workspace --examples && target/release/examples/tuning_stability
-//!   [--objective window|pooled] [--restarts K] [--seeds 1-5] [--init cold,warm] [TRIAL_DIR]`
-//! (default: the bundled trial, seeds 1–5, both initialisations, the configuration's defaults).
+//! Run: `cargo build --release -p kftune-optimizer --example tuning_stability &&
+//!   target/release/examples/tuning_stability [--objective window|pooled] [--restarts K]
+//!   [--seed-from-data true|false] [--filters all|local,markovian,…] [--seeds 1-5]
+//!   [--init cold,warm] [TRIAL_DIR]`
+//! (default: the bundled trial, seeds 1–5, both initialisations, the configuration's
+//! defaults). It also prints the GA evaluations each study spends and its wall time.
 
 use std::time::Instant;
 
@@ -20,6 +23,8 @@ struct Args {
     inits: Vec<Initialisation>,
     objective: Option<Objective>,
     restarts: Option<usize>,
+    seed_from_data: Option<bool>,
+    filters: Option<Vec<FilterKind>>,
 }
 
 fn parse() -> Result<Args, String> {
@@ -29,6 +34,8 @@ fn parse() -> Result<Args, String> {
         inits: vec![Initialisation::Cold, Initialisation::Warm],
         objective: None,
         restarts: None,
+        seed_from_data: None,
+        filters: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(arg) = it.next() {
@@ -36,6 +43,17 @@ fn parse() -> Result<Args, String> {
         match arg.as_str() {
             "--objective" => a.objective = Some(value()?.parse()?),
             "--restarts" => a.restarts = Some(value()?.parse().map_err(|e| format!("--restarts: {e}"))?),
+            "--seed-from-data" => {
+                a.seed_from_data = Some(value()?.parse().map_err(|e| format!("--seed-from-data: {e}"))?)
+            }
+            "--filters" => {
+                let v = value()?;
+                a.filters = Some(if v == "all" {
+                    FilterKind::ALL.to_vec()
+                } else {
+                    v.split(',').map(|f| f.parse()).collect::<Result<_, _>>()?
+                })
+            }
             "--seeds" => {
                 let v = value()?;
                 let (lo, hi) = v.split_once('-').unwrap_or((&v, &v));
@@ -74,27 +92,43 @@ fn main() {
     let base = StudyConfig::default();
     let objective = args.objective.unwrap_or(base.objective);
     let restarts = args.restarts.unwrap_or(base.restarts);
+    let seed_from_data = args.seed_from_data.unwrap_or(base.seed_from_data);
+    let filters = args.filters.clone().unwrap_or(base.filters.clone());
     println!(
-        "trial {}, objective {}, {} restart(s), seeds {:?}, population {}, {} generations",
+        "trial {}, objective {}, {} restart(s), data seeding {}, seeds {:?}, population {}, {} generations",
         trial.name,
         objective.name(),
         restarts,
+        if seed_from_data { "on" } else { "off" },
         args.seeds,
         base.ga.population,
         base.ga.generations
     );
+    let probe = Study::new(vec![trial.clone()], StudyConfig::default()).expect("valid study");
+    print!("{}", optimizer::study::physics::to_text(&probe.physics()));
     for &init in &args.inits {
         // filter → per seed (training, validation), each the mean over calibrations.
         let mut per_filter: Vec<(FilterKind, Vec<(f64, f64)>)> = Vec::new();
         let mut wall = Vec::new();
         for &seed in &args.seeds {
-            let config = StudyConfig { seed, initialisation: init, objective, restarts, ..StudyConfig::default() };
+            let config = StudyConfig {
+                seed,
+                initialisation: init,
+                objective,
+                restarts,
+                seed_from_data,
+                filters: filters.clone(),
+                ..StudyConfig::default()
+            };
             let study = Study::new(vec![trial.clone()], config).expect("valid study");
             let started = Instant::now();
             let result = study.run_all(&|_| {}, &Cancellation::new()).expect("not cancelled");
             let elapsed = started.elapsed().as_secs_f64();
-            let evaluations: usize = result.parameters.iter().map(|p| p.evaluations).sum();
-            wall.push((elapsed, evaluations as f64 / elapsed));
+            // An evaluation is one filter over one window (SPEC §14): a pooled candidate is
+            // one per optimisation window.
+            let per_candidate = if objective == Objective::Pooled { study.layout(0).optimisation.len() } else { 1 };
+            let evaluations: usize = result.parameters.iter().map(|p| p.evaluations * per_candidate).sum();
+            wall.push((elapsed, evaluations as f64 / elapsed, evaluations as f64));
             for &filter in &study.config.filters {
                 let rows: Vec<_> = result.verdict.rows.iter().filter(|r| r.filter == filter.name()).collect();
                 let n = rows.len() as f64;
@@ -144,11 +178,12 @@ fn main() {
             })
             .collect();
         println!("spread over the first three seeds: {}", first3.join(", "));
-        let (t, e): (Vec<f64>, Vec<f64>) = wall.into_iter().unzip();
+        let n = wall.len() as f64;
         println!(
-            "wall time per study {:.2} s (mean), GA evaluations/s {:.0} (mean), {} threads",
-            t.iter().sum::<f64>() / t.len() as f64,
-            e.iter().sum::<f64>() / e.len() as f64,
+            "GA window evaluations per study {:.0}, wall time per study {:.2} s (mean), GA evaluations/s {:.0} (mean), {} threads",
+            wall.iter().map(|w| w.2).sum::<f64>() / n,
+            wall.iter().map(|w| w.0).sum::<f64>() / n,
+            wall.iter().map(|w| w.1).sum::<f64>() / n,
             rayon::current_num_threads()
         );
     }

@@ -18,7 +18,13 @@ use studies::{bundled, small};
 fn window_objective_with_one_restart_is_the_single_ga_run_per_window_of_the_paper() {
     let trial = bundled();
     let config = small(&[FilterKind::Local], &["cal2"]);
-    assert_eq!((config.objective, config.restarts), (Objective::Window, 1), "the paper's is the configuration default");
+    assert_eq!((config.objective, config.restarts, config.seed_from_data), (Objective::Window, 1, false));
+    assert_eq!(StudyConfig::default().objective, Objective::Pooled, "the measured default");
+    assert_eq!(
+        StudyOverrides { objective: Some(Objective::Window), ..StudyOverrides::default() }.applied_to(None).restarts,
+        1,
+        "`--objective window` alone is the paper's study"
+    );
     let study = Study::new(vec![trial.clone()], config.clone()).unwrap();
     let r = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
     assert_eq!(r.parameters.len(), 6);
@@ -170,4 +176,124 @@ fn objective_and_restarts_come_through_the_one_override_path_and_are_checked() {
     let fields: Vec<String> = bad.check().into_iter().map(|p| p.field).collect();
     assert_eq!(fields, ["restarts"]);
     assert_eq!(StudyOverrides::flag_for("restarts"), Some("--restarts"));
+}
+
+/// A simulated trial of a subject standing still for `seconds`, imported as a study reads it.
+fn standing_trial(seconds: f64) -> (optimizer::trial::Trial, optimizer::simulate::SimulationConfig) {
+    let mut config = optimizer::simulate::SimulationConfig::new(77);
+    config.duration_s = seconds;
+    config.static_pose_deg = Some([-3.0, 5.0, 2.0, 1.0]);
+    let dir = tempfile::tempdir().unwrap();
+    optimizer::simulate::simulate(&config).write(dir.path()).unwrap();
+    let trial = optimizer::trial::import::import_dir(dir.path(), &Default::default()).unwrap();
+    (trial, config)
+}
+
+#[test]
+fn the_rests_of_a_standing_trial_give_the_simulated_sensor_noise() {
+    let (trial, sim) = standing_trial(60.0);
+    let study = Study::new(vec![trial], small(&[FilterKind::Local], &["cal1"])).unwrap();
+    let fs = sim.imu_rate_hz;
+    // The simulator's white noise at the output is density·√(fs/2) (its sensor model), plus
+    // the output register's rounding, LSB²/12; σ²g = σ²_ω·T.
+    let lsb_g = 1.0 / sim.sensor.gyro_counts_per_deg_s;
+    let sigma2_g = (sim.gyro_noise.density.powi(2) * fs / 2.0 + lsb_g * lsb_g / 12.0) / fs;
+    let g = optimizer::STANDARD_GRAVITY;
+    let lsb_a = g / sim.sensor.accel_counts_per_g;
+    let sigma2_a = (sim.accel_noise.density.powi(2) * fs / 2.0 + lsb_a * lsb_a / 12.0) / (g * g) * (180.0 / std::f64::consts::PI).powi(2);
+    let physics = study.physics();
+    assert_eq!(physics.len(), 4);
+    for p in &physics {
+        assert_eq!(p.rest_stretches, 1, "{p:?}");
+        assert!(p.longest_rest_s > 59.0, "{p:?}");
+        // Four standard errors, plus 6 % for the calibration's gain errors (≤ 2–3 % per
+        // axis, squared in a variance).
+        let (g_est, g_se) = (p.sigma2_g.unwrap(), p.sigma2_g_rel_se.unwrap());
+        assert!((g_est / sigma2_g - 1.0).abs() < 4.0 * g_se + 0.06, "{}: σ²g {g_est:e} against {sigma2_g:e}", p.segment);
+        let (a_est, a_se) = (p.sigma2_a.unwrap(), p.sigma2_a_rel_se.unwrap());
+        assert!((a_est / sigma2_a - 1.0).abs() < 4.0 * a_se + 0.06, "{}: σ²a {a_est:e} against {sigma2_a:e}", p.segment);
+        assert!(p.zeta.unwrap() < optimizer::study::physics::REST_MAX_RHO);
+        // The Allan deviation of white noise falls as 1/√τ at short τ.
+        let (a1, a4) = (&p.allan[0], &p.allan[2]);
+        assert!((a4.adev_deg_s / a1.adev_deg_s - 0.5).abs() < 0.05, "{:?}", p.allan);
+    }
+}
+
+/// The initial population (generation 0) of a study's first GA run.
+fn initial_population(study: &Study) -> Vec<Vec<f64>> {
+    let mut first = None;
+    let mut observer = |s: &GaState| {
+        first.get_or_insert_with(|| s.population.clone());
+        Control::Stop
+    };
+    let _ = study.run_ga(&study.ga_runs()[0], None, &mut observer, &Cancellation::new());
+    first.unwrap()
+}
+
+#[test]
+fn data_seeding_starts_a_quarter_of_the_population_at_the_estimates_and_leaves_the_rest_random() {
+    let (trial, _) = standing_trial(60.0);
+    let config = small(&[FilterKind::Local], &["cal2"]);
+    let seeded_config = StudyConfig { seed_from_data: true, ..config.clone() };
+    let plain = Study::new(vec![trial.clone()], config).unwrap();
+    let seeded = Study::new(vec![trial], seeded_config).unwrap();
+    let seeds = seeded.data_seeds(&seeded.ga_runs()[0]);
+    assert_eq!(seeds.len(), 3, "a quarter of 12");
+    assert!(plain.data_seeds(&plain.ga_runs()[0]).is_empty());
+    let space = seeded.space(FilterKind::Local);
+    let physics = seeded.physics();
+    for (i, def) in space.space.parameters.iter().enumerate() {
+        let (segment, kind) = def.name.split_once('.').unwrap();
+        let p = physics.iter().find(|p| p.segment == segment).unwrap();
+        let estimate = match kind {
+            "sigma2_g" => p.sigma2_g,
+            "sigma2_a" => p.sigma2_a,
+            "zeta" => p.zeta,
+            _ => None,
+        };
+        if let Some(v) = estimate {
+            let centre = def.encode(v);
+            for s in &seeds {
+                // Jittered by 0.1 in gene space: five of those is far out of reach by chance.
+                assert!((s[i] - centre).abs() < 0.5, "{}: {} against {centre}", def.name, s[i]);
+            }
+        }
+    }
+    // The run's population: the seeds, then the random individuals its own stream always drew.
+    let with = initial_population(&seeded);
+    let without = initial_population(&plain);
+    assert_eq!(with[..3], seeds[..]);
+    assert_eq!(with[3..], without[..9]);
+}
+
+#[test]
+fn a_seeded_study_gives_the_same_numbers_at_any_thread_count() {
+    let (trial, _) = standing_trial(60.0);
+    let config = StudyConfig { seed_from_data: true, ..small(&[FilterKind::Local, FilterKind::Markovian], &["cal1"]) };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let study = Study::new(vec![trial.clone()], config.clone()).unwrap();
+            serde_json::to_value(study.run_all(&|_| {}, &Cancellation::new()).unwrap()).unwrap()
+        })
+    };
+    assert_eq!(run(1), run(3));
+}
+
+#[test]
+fn on_a_trial_without_rests_data_seeding_changes_nothing_and_the_result_says_why() {
+    let config = small(&[FilterKind::Local], &["cal1"]);
+    let plain = Study::new(vec![bundled()], config.clone()).unwrap().run_all(&|_| {}, &Cancellation::new()).unwrap();
+    let seeded = Study::new(vec![bundled()], StudyConfig { seed_from_data: true, ..config })
+        .unwrap()
+        .run_all(&|_| {}, &Cancellation::new())
+        .unwrap();
+    assert_eq!(plain.parameters, seeded.parameters);
+    assert_eq!(seeded.physics.len(), 4);
+    for p in &seeded.physics {
+        assert_eq!((p.rest_stretches, p.sigma2_g), (0, None));
+        assert!(p.notes.iter().any(|n| n.contains("no rest")), "{p:?}");
+    }
+    let o: StudyOverrides = serde_json::from_str(r#"{"seed_from_data": true}"#).unwrap();
+    assert!(o.applied_to(None).seed_from_data);
 }

@@ -55,6 +55,11 @@ pub struct TuneArgs {
     /// fitness is kept and the spread between them reported.
     #[arg(long, value_name = "K")]
     pub restarts: Option<usize>,
+    /// Start a quarter of each GA run's initial population at what the trial's rests say
+    /// about the noise (σ²g, σ²a, ζ; σ²bg from long rests); `--seed-from-data false` turns
+    /// off a config file's `true`. The estimates are printed either way.
+    #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
+    pub seed_from_data: Option<bool>,
     #[command(flatten)]
     pub protocol: ProtocolFlags,
     /// Write the whole result as JSON here.
@@ -114,6 +119,7 @@ impl TuneArgs {
             tune_p_theta: self.tune_p_theta,
             objective: self.objective,
             restarts: self.restarts,
+            seed_from_data: self.seed_from_data,
             ..self.protocol.overrides()
         }
     }
@@ -182,7 +188,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         + result.evaluations.len() / result.trials[0].segments.len();
     print!("{}", result.table1.to_text());
     println!(
-        "{} GA runs ({} filters × {} calibrations × {}{} × {} restarts), population {}, {} generations, seed {}, {} start",
+        "{} GA runs ({} filters × {} calibrations × {}{} × {} restarts), population {}, {} generations, seed {}, {} start{}",
         runs,
         study.config.filters.len(),
         study.calibrations().len(),
@@ -198,7 +204,8 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         match study.config.initialisation {
             Initialisation::Cold => "cold",
             Initialisation::Warm => "warm",
-        }
+        },
+        if study.config.seed_from_data { ", seeded from the trial's rests" } else { "" }
     );
     println!(
         "{evaluations} evaluations in {elapsed:.2} s ({:.0} evaluations/s on {} threads)",
@@ -210,6 +217,8 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     }
     println!();
     print!("{}", result.verdict.to_text());
+    println!();
+    print!("{}", optimizer::study::physics::to_text(&result.physics));
     println!();
     print!("{}", result.statistics.to_text());
     if let Some(path) = &args.json {

@@ -74,6 +74,8 @@ pub struct CreateStudyRequest {
     pub objective: Option<Objective>,
     /// GA runs per unit of work from derived seeds, the best kept, as `--restarts`.
     pub restarts: Option<usize>,
+    /// Seed part of the GA's initial population from the trial's rests, as `--seed-from-data`.
+    pub seed_from_data: Option<bool>,
 }
 
 impl CreateStudyRequest {
@@ -96,6 +98,7 @@ impl CreateStudyRequest {
             window: self.window,
             objective: self.objective,
             restarts: self.restarts,
+            seed_from_data: self.seed_from_data,
         };
         overrides.applied_to(self.config.clone())
     }

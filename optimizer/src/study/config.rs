@@ -26,10 +26,13 @@ pub enum Initialisation {
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Objective {
     /// The paper's: one GA run per optimisation window, fitness = that window's mean RMSE.
-    #[default]
+    /// `--objective window --restarts 1` reproduces the paper's study.
     Window,
     /// One GA run per filter × calibration, fitness = the mean RMSE over every optimisation
     /// window of every trial: fewer parameters fitted per window, so less is learnt by heart.
+    /// The default, chosen by measurement (docs/results.md, "Do the verdicts hold?"): on the
+    /// bundled trial, cold, it validates best and moves least between seeds.
+    #[default]
     Pooled,
 }
 
@@ -101,11 +104,15 @@ pub struct StudyConfig {
     /// A window whose reference (with gaps, SPEC §3) scores less than this fraction of its
     /// samples for some segment is a problem with the study, not a quietly thin score.
     pub min_scored_fraction: f64,
-    /// The GA's fitness: one window (the paper's) or all optimisation windows pooled.
+    /// The GA's fitness: all optimisation windows pooled (the default) or one window (the
+    /// paper's).
     pub objective: Objective,
     /// GA runs per unit of work, each from its own derived seed; the best training fitness
     /// is kept and the spread between them reported. 1 = the paper's single run.
     pub restarts: usize,
+    /// Start a quarter of each GA run's initial population at what the trial's rests say
+    /// about σ²g, σ²a, ζ (and σ²bg, κ where estimable): `study::physics`.
+    pub seed_from_data: bool,
 }
 
 impl Default for StudyConfig {
@@ -122,8 +129,9 @@ impl Default for StudyConfig {
             tune_p_theta: false,
             statistics: StatisticsConfig::default(),
             min_scored_fraction: 0.5,
-            objective: Objective::Window,
+            objective: Objective::Pooled,
             restarts: 1,
+            seed_from_data: false,
         }
     }
 }

@@ -11,6 +11,7 @@
 
 pub mod config;
 pub mod overrides;
+pub mod physics;
 pub mod result;
 pub mod statistics;
 pub mod table;
@@ -100,6 +101,8 @@ pub struct Study {
     prepared: BTreeMap<(usize, String), PreparedInputs>,
     spaces: BTreeMap<FilterKind, FilterSpace>,
     runs: Vec<GaRunSpec>,
+    /// (trial, calibration) → what the trial's rests say about each segment's noise.
+    physics: BTreeMap<(usize, String), Vec<physics::SegmentPhysics>>,
 }
 
 /// The most GA runs one study may plan (trials × filters × calibrations × start points):
@@ -181,7 +184,11 @@ impl Study {
             .map(|&k| (k, FilterSpace::new(k, &segments, &joints, &config.bounds, config.tune_p_theta)))
             .collect();
         let runs = Self::plan_runs(trials.len(), &calibrations, &config);
-        Ok(Self { config, trials, layouts, calibrations, prepared, spaces, runs })
+        let physics = prepared
+            .iter()
+            .map(|((t, c), data)| ((*t, c.clone()), physics::estimate(&data.inputs, &trials[*t].name, c)))
+            .collect();
+        Ok(Self { config, trials, layouts, calibrations, prepared, spaces, runs, physics })
     }
 
     /// Every problem of `config` on its own and against `trials` (without preparing any
@@ -467,6 +474,39 @@ impl Study {
         SeededRng::derived(self.config.seed, &labels)
     }
 
+    /// What the rests of every trial say about each segment's noise, per trial and
+    /// calibration in the study's order.
+    pub fn physics(&self) -> Vec<physics::SegmentPhysics> {
+        (0..self.trials.len())
+            .flat_map(|t| self.calibrations.iter().flat_map(move |c| self.physics[&(t, c.clone())].iter().cloned()))
+            .collect()
+    }
+
+    /// The data-seeded part of a GA run's initial population (`seed_from_data`; empty
+    /// without it): drawn from the run's own derived stream, so the random rest of the
+    /// population is the stream the run always drew.
+    pub fn data_seeds(&self, spec: &GaRunSpec) -> Vec<Vec<f64>> {
+        if !self.config.seed_from_data {
+            return Vec::new();
+        }
+        let trials = if spec.pooled { 0..self.trials.len() } else { spec.trial..spec.trial + 1 };
+        let estimates: Vec<&physics::SegmentPhysics> =
+            trials.clone().flat_map(|t| self.physics[&(t, spec.calibration.clone())].iter()).collect();
+        let names: Vec<&str> = trials.map(|t| self.trials[t].name.as_str()).collect();
+        let (start, restart) = (spec.start.to_string(), spec.restart.to_string());
+        let mut rng = SeededRng::derived(
+            self.config.seed,
+            &["data seeds", &names.join("\u{1f}"), spec.filter.name(), &spec.calibration, &start, &restart],
+        );
+        physics::seed_population(
+            self.space(spec.filter),
+            &estimates,
+            self.trials[spec.trial].dt(),
+            physics::seeded_count(self.config.ga.population),
+            &mut rng,
+        )
+    }
+
     /// The windows (prepared inputs and run) a GA run's fitness averages over: its own
     /// optimisation window, or every optimisation window of every trial when pooled.
     pub fn training_windows(&self, spec: &GaRunSpec) -> Vec<(&PreparedInputs, Run)> {
@@ -508,7 +548,7 @@ impl Study {
         let ga = GeneticAlgorithm::new(self.config.ga.clone());
         let state = match resume {
             Some(s) => s,
-            None => ga.init(problem.as_ref(), self.rng_for(spec), &[]),
+            None => ga.init(problem.as_ref(), self.rng_for(spec), &self.data_seeds(spec)),
         };
         let outcome = ga.run(problem.as_ref(), state, observer, cancel);
         match outcome.stop {
@@ -751,7 +791,8 @@ mod tests {
             window_s: Some(2.0),
             ..Protocol::default()
         };
-        let config = StudyConfig { protocol, ..StudyConfig::default() };
+        // The paper's objective plans one run per start point.
+        let config = StudyConfig { protocol, objective: Objective::Window, ..StudyConfig::default() };
         let problems = Study::check(&trials, &config);
         assert_eq!(problems.len(), 1, "{problems:?}");
         assert!(problems[0].message.contains("11200 GA runs"), "{problems:?}");

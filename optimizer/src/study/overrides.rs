@@ -88,6 +88,8 @@ pub struct StudyOverrides {
     pub objective: Option<Objective>,
     /// GA runs per unit of work from derived seeds (SPEC §16).
     pub restarts: Option<usize>,
+    /// Seed part of the GA's initial population from the trial's rests (SPEC §16).
+    pub seed_from_data: Option<bool>,
 }
 
 impl StudyOverrides {
@@ -143,6 +145,9 @@ impl StudyOverrides {
         }
         if let Some(k) = self.restarts {
             config.restarts = k;
+        }
+        if let Some(d) = self.seed_from_data {
+            config.seed_from_data = d;
         }
     }
 

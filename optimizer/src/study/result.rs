@@ -156,6 +156,10 @@ pub struct StudyResult {
     /// each mean and pairwise difference (SPEC §16).
     #[serde(default)]
     pub verdict: super::verdict::Verdict,
+    /// What each trial's rests say about each segment's noise, per calibration (SPEC §16;
+    /// the seeds of a `seed_from_data` study).
+    #[serde(default)]
+    pub physics: Vec<super::physics::SegmentPhysics>,
     pub notes: Vec<String>,
 }
 
@@ -425,6 +429,7 @@ pub(super) fn assemble(study: &Study, runs: &[GaRunResult]) -> StudyResult {
         convergence,
         statistics,
         verdict,
+        physics: study.physics(),
         notes,
     }
 }

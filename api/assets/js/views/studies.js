@@ -187,6 +187,8 @@ function newStudyForm(trials, ctx, onCreated) {
         if (objective) body.objective = objective;
         const restarts = String(data.get("restarts") || "").trim();
         if (restarts) body.restarts = Number(restarts);
+        const seeded = String(data.get("seed_from_data") || "");
+        if (seeded) body.seed_from_data = seeded === "on";
         const trim = String(data.get("trim") || "").trim();
         if (trim) body.trim = trim.endsWith("%") ? trim : Number(trim);
         for (const name of ["starts", "spacing", "window"]) {
@@ -217,6 +219,8 @@ function newStudyForm(trials, ctx, onCreated) {
     h("label", { title: "window: one GA run per optimisation window (the paper's); pooled: one per filter × calibration, fitted to every window" }, "Objective",
       h("select", { name: "objective" }, h("option", { value: "" }, "default"), h("option", { value: "window" }, "window (paper)"), h("option", { value: "pooled" }, "pooled"))),
     optional("restarts", "GA runs per unit of work from derived seeds; the best training fitness is kept", "1", { type: "number", min: 1, max: 64, step: 1 }),
+    h("label", { title: "start a quarter of each GA run's population at what the trial's rests say about the sensor noise" }, "Data seeding",
+      h("select", { name: "seed_from_data" }, h("option", { value: "" }, "default"), h("option", { value: "on" }, "on"), h("option", { value: "off" }, "off"))),
     h("button", { type: "submit" }, "Start study"),
   );
   fitFilters();

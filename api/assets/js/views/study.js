@@ -71,7 +71,7 @@ function protocolText(config) {
   if (p.start_spacing_s !== undefined) parts.push(`spacing ${p.start_spacing_s} s`);
   if (p.window_s !== undefined && p.window_s !== null) parts.push(`window ${p.window_s} s`);
   parts.push(`${config.initialisation || "cold"} initialisation`);
-  parts.push(`objective ${config.objective || "window"}, ${config.restarts || 1} restart(s)`);
+  parts.push(`objective ${config.objective || "window"}, ${config.restarts || 1} restart(s)${config.seed_from_data ? ", seeded from the rests" : ""}`);
   return parts.join(", ");
 }
 
