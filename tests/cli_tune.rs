@@ -53,6 +53,9 @@ fn tune(json: &Path, threads: usize) -> (String, serde_json::Value) {
             "3",
             "--seed",
             "9",
+            // The paper's objective, whose per-window structure the checks below count.
+            "--objective",
+            "window",
         ])
         .arg("--threads")
         .arg(threads.to_string())

@@ -121,7 +121,8 @@ async fn submit(client: &reqwest::Client, base: &str) -> i64 {
     let trials = get(client, format!("{base}/api/trials")).await;
     let trial = trials[0]["id"].as_i64().unwrap();
     let body = json!({"trials": [trial], "filters": ["markovian", "matricial"],
-                      "calibrations": ["cal1", "cal2", "cal3", "cal4"], "population": 16, "generations": 8, "seed": 4});
+                      "calibrations": ["cal1", "cal2", "cal3", "cal4"], "population": 16, "generations": 8, "seed": 4,
+                      "objective": "window"});
     let created: Value =
         client.post(format!("{base}/api/studies")).json(&body).send().await.unwrap().json().await.unwrap();
     created["id"].as_i64().unwrap_or_else(|| panic!("not created: {created}"))

@@ -68,7 +68,8 @@ async fn a_study_survives_sigkill_and_matches_the_cli() {
     assert_eq!(trials[0]["source"], "bundled", "the bundled trial is loaded on first start");
     let trial = trials[0]["id"].as_i64().unwrap();
     let body = json!({"trials": [trial], "filters": ["markovian", "matricial"],
-                      "calibrations": ["cal1", "cal2", "cal3", "cal4"], "population": 16, "generations": 8, "seed": 4});
+                      "calibrations": ["cal1", "cal2", "cal3", "cal4"], "population": 16, "generations": 8, "seed": 4,
+                      "objective": "window"});
     let created: Value =
         client.post(format!("{}/api/studies", server.base)).json(&body).send().await.unwrap().json().await.unwrap();
     let id = created["id"].as_i64().unwrap();

@@ -236,7 +236,7 @@ async fn a_study_interrupted_by_shutdown_resumes_with_the_same_numbers() {
     let app = spawn_app().await;
     let trial = app.submit_bundled().await;
     let body = json!({"trials": [trial], "filters": ["markovian", "matricial"], "calibrations": ["cal2", "cal4"],
-                      "population": 16, "generations": 8, "seed": 9});
+                      "population": 16, "generations": 8, "seed": 9, "objective": "window"});
     let id = app.start_study(&body).await;
     let total = 24;
     // Stop once some GA runs are done but not all.

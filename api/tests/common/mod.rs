@@ -209,7 +209,8 @@ pub fn cli_result(config: StudyConfig) -> Value {
 }
 
 /// The configuration `kftune tune --filters … --calibrations … --population … --generations …
-/// --seed …` resolves to.
+/// --seed … --objective window` resolves to (the paper's objective, whose per-window structure
+/// the tests count).
 pub fn config_for(
     filters: &[FilterKind],
     calibrations: &[&str],
@@ -222,6 +223,7 @@ pub fn config_for(
         calibrations: calibrations.iter().map(|c| c.to_string()).collect(),
         seed,
         ga: GaConfig { population, generations, ..GaConfig::default() },
+        objective: optimizer::study::Objective::Window,
         ..StudyConfig::default()
     }
 }
@@ -235,6 +237,7 @@ pub fn small_study(trial: i64, seed: u64) -> (Value, StudyConfig) {
         "population": 12,
         "generations": 4,
         "seed": seed,
+        "objective": "window",
     });
     let config = config_for(&[FilterKind::Local, FilterKind::Markovian], &["cal1", "cal3"], 12, 4, seed);
     (body, config)
