@@ -15,7 +15,7 @@ use optimizer::filters::{
 };
 use optimizer::ga::Cancellation;
 use optimizer::numeric::SeededRng;
-use optimizer::study::{Study, StudyConfig};
+use optimizer::study::{Objective, Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
 #[derive(clap::Args)]
@@ -113,25 +113,42 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
     });
     println!("{:<16} {vqf:>10.0} evaluations/s (baseline, 6-D quaternion filter; no target)", Baseline::Vqf.name());
     if args.study {
-        let trial = study.trials[0].clone();
-        let full = Study::new(vec![trial], StudyConfig { filters: FilterKind::KALMAN.to_vec(), ..config })
+        // The default study (SPEC §16: whatever objective is the default) and the paper's.
+        let objectives = [config.objective, Objective::Window];
+        for (i, objective) in objectives.into_iter().enumerate() {
+            if i > 0 && objective == objectives[0] {
+                continue;
+            }
+            let trial = study.trials[0].clone();
+            let full = Study::new(
+                vec![trial],
+                StudyConfig { filters: FilterKind::KALMAN.to_vec(), objective, ..config.clone() },
+            )
             .map_err(|e| anyhow::anyhow!("{e}"))?;
-        let start = Instant::now();
-        let result = full.run_all(&|_| {}, &Cancellation::new()).map_err(|_| anyhow::anyhow!("cancelled"))?;
-        let secs = start.elapsed().as_secs_f64();
-        let evaluations: usize =
-            result.parameters.iter().map(|p| p.evaluations).sum::<usize>() + result.parameters.len() * 6;
-        println!(
-            "study: {} GA runs (3 filters × {} calibrations × 6 starts, population {}, {} generations) + {} validations in {secs:.2} s on {} threads ({:.0} evaluations/s; SPEC §14 target < 10 s: {})",
-            result.parameters.len(),
-            full.calibrations().len(),
-            full.config.ga.population,
-            full.config.ga.generations,
-            result.parameters.len() * 6,
-            rayon::current_num_threads(),
-            evaluations as f64 / secs,
-            if secs < 10.0 { "met" } else { "NOT met" }
-        );
+            let start = Instant::now();
+            let result = full.run_all(&|_| {}, &Cancellation::new()).map_err(|_| anyhow::anyhow!("cancelled"))?;
+            let secs = start.elapsed().as_secs_f64();
+            // An evaluation is one filter over one window: a pooled candidate is one per
+            // optimisation window; each kept parameter set is validated on every validation window.
+            let windows = full.layout(0).optimisation.len();
+            let per_candidate = if objective == Objective::Pooled { windows } else { 1 };
+            let validations = result.evaluations.len() / result.trials[0].segments.len();
+            let evaluations: usize =
+                result.parameters.iter().map(|p| p.evaluations * per_candidate).sum::<usize>() + validations;
+            println!(
+                "study (objective {}{}): {} GA runs (3 filters × {} calibrations{}, population {}, {} generations) + {validations} validations, {evaluations} window evaluations in {secs:.2} s on {} threads ({:.0} evaluations/s; SPEC §14/§16 target < 10 s: {})",
+                objective.name(),
+                if i == 0 { ", the default" } else { ", the paper's" },
+                result.parameters.len(),
+                full.calibrations().len(),
+                if objective == Objective::Pooled { format!(", {windows} windows pooled") } else { format!(" × {windows} starts") },
+                full.config.ga.population,
+                full.config.ga.generations,
+                rayon::current_num_threads(),
+                evaluations as f64 / secs,
+                if secs < 10.0 { "met" } else { "NOT met" }
+            );
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
