@@ -128,11 +128,13 @@ async fn wait_for(client: &reqwest::Client, base: &str, id: i64, until: impl Fn(
 /// The large study (48 GA runs) and the small one (6 runs), submitted in this order.
 fn large_study(trial: i64) -> Value {
     json!({"trials": [trial], "filters": ["markovian", "matricial"],
-           "calibrations": ["cal1", "cal2", "cal3", "cal4"], "population": 16, "generations": 8, "seed": 4})
+           "calibrations": ["cal1", "cal2", "cal3", "cal4"], "population": 16, "generations": 8, "seed": 4,
+           "objective": "window"})
 }
 
 fn small_study(trial: i64) -> Value {
-    json!({"trials": [trial], "filters": ["local"], "calibrations": ["cal2"], "population": 12, "generations": 6, "seed": 9})
+    json!({"trials": [trial], "filters": ["local"], "calibrations": ["cal2"], "population": 12, "generations": 6, "seed": 9,
+           "objective": "window"})
 }
 
 async fn bundled_trial(client: &reqwest::Client, base: &str) -> i64 {
@@ -264,7 +266,7 @@ async fn twenty_concurrent_submissions_to_three_workers_all_complete() {
     let trial = bundled_trial(&client, &api.base).await;
     let submissions = (0..20).map(|seed| {
         let body = json!({"trials": [trial], "filters": ["local"], "calibrations": ["cal1"],
-                          "population": 8, "generations": 3, "seed": seed});
+                          "population": 8, "generations": 3, "seed": seed, "objective": "window"});
         let (client, base) = (client.clone(), api.base.clone());
         async move { submit(&client, &base, &body).await }
     });

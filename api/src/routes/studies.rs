@@ -77,6 +77,8 @@ pub struct CreateStudyRequest {
     pub name: Option<String>,
     /// Notes on the study (at most 10000 characters); no part of the computation.
     pub notes: Option<String>,
+    /// Seed part of the GA's initial population from the trial's rests, as `--seed-from-data`.
+    pub seed_from_data: Option<bool>,
 }
 
 impl CreateStudyRequest {
@@ -99,6 +101,7 @@ impl CreateStudyRequest {
             window: self.window,
             objective: self.objective,
             restarts: self.restarts,
+            seed_from_data: self.seed_from_data,
         };
         overrides.applied_to(self.config.clone())
     }
