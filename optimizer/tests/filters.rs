@@ -407,6 +407,40 @@ fn pi_complementary_filter_without_integral_gain_is_the_kappa_only_filter() {
     }
 }
 
+/// The κ-only filter runs in the PI kernel with kᵢ = 0; this is the κ-only recursion written
+/// out on the prepared arrays (`Δ ← Δ + m·κ·(z − Δ)`, the arithmetic of the kernel it
+/// replaced), which must give the same RMSE and ME to the last bit.
+#[test]
+fn kappa_only_filter_is_the_pi_kernel_at_zero_integral_gain_bit_for_bit() {
+    let inputs = common::synthetic_inputs(19, 4, 900);
+    let data = PreparedInputs::new(inputs);
+    let mut rng = SeededRng::new(41, 0);
+    let n = data.segments;
+    for _ in 0..6 {
+        let segs: Vec<ComplementarySegment> = (0..n)
+            .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(&mut rng, 0.01, 3.0) })
+            .collect();
+        let run = Run { init: 40, score_start: 90, end: 900 };
+        let got = evaluate(&data, &FilterParams::Complementary { segments: segs.clone() }, &Conventions::default(), run);
+        let c = data.gyro_offsets(run.init);
+        for (i, s) in segs.iter().enumerate() {
+            let (mut delta, mut sq, mut abs) = (0.0f64, 0.0f64, 0.0f64);
+            for k in run.init..run.end {
+                let m = if k > run.init && data.rho[k * n + i] <= s.zeta { 1.0 } else { 0.0 };
+                delta += m * s.kappa * (data.d[k * n + i] - c[i] - delta);
+                if k >= run.score_start {
+                    let err = data.e[k * n + i] + c[i] + delta;
+                    sq += err * err;
+                    abs += err.abs();
+                }
+            }
+            let scored = run.scored_len() as f64;
+            assert_eq!(got.segments[i].rmse_deg.to_bits(), (sq / scored).sqrt().to_bits(), "segment {i}");
+            assert_eq!(got.segments[i].me_deg.to_bits(), (abs / scored).to_bits(), "segment {i}");
+        }
+    }
+}
+
 #[test]
 fn pi_complementary_filter_learns_a_gyro_bias_the_kappa_only_filter_cannot() {
     let mut inputs = common::synthetic_inputs(12, 2, 6000);

@@ -1,7 +1,10 @@
-//! The complementary filter with a gyro-bias integrator (SPEC §17): the κ-only filter of
-//! `kernels::complementary` plus an integral term that learns the gyro bias from the same
-//! accelerometer corrections, so that between reliable steps the estimate no longer drifts at
-//! the uncorrected bias rate.
+//! The complementary filters: the κ-only peer of the paper's study (`complementary`) and the
+//! one with a gyro-bias integrator (`complementary-pi`, SPEC §17), whose integral term learns
+//! the gyro bias from the same accelerometer corrections, so that between reliable steps the
+//! estimate no longer drifts at the uncorrected bias rate. One kernel serves both: the κ-only
+//! filter is this one with kᵢ = 0, which performs the κ-only recursion's arithmetic exactly
+//! (the bias stays 0, and with 0/1 weights `κ·(m·e)` equals `m·κ·e` bit for bit; tested
+//! against that recursion in `tests/filters.rs`).
 //!
 //! Error-state form, per segment, with θ̂ = θg + Δ, z = θa − θg and b̂ the bias estimate:
 //! * every step after the first: Δ ← Δ − T·b̂ (the gyro angle integrates the raw rate);
@@ -15,10 +18,10 @@
 //! Like the other kernels it runs `L` parameter vectors at once with exact 0/1 weights, so a
 //! lane's numbers do not depend on its neighbours (tested bit for bit).
 
-use super::kernels::{LaneScores, SegmentAcc, TraceBuffer, into_scores, lane0_bits};
+use super::kernels::{LaneScores, Scorer, TraceBuffer};
 use super::prepared::{PreparedInputs, Run};
 
-/// Parameters of `L` lanes, per segment.
+/// Parameters of `L` lanes, per segment (kᵢ = 0 for the κ-only filter).
 #[derive(Clone, Debug)]
 pub(crate) struct ComplementaryPiLanes<const L: usize> {
     pub kappa: Vec<[f64; L]>,
@@ -33,25 +36,19 @@ pub(crate) fn complementary_pi<const L: usize>(
     data: &PreparedInputs,
     lanes: &ComplementaryPiLanes<L>,
     run: Run,
-    mut trace: Option<&mut TraceBuffer>,
+    trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
     let n = data.segments;
     let t = data.dt;
-    let c = data.gyro_offsets(run.init);
+    let mut scorer = Scorer::new(data, run, trace);
+    let c = scorer.offsets();
     let mut delta = vec![[0.0f64; L]; n];
     let mut bias = vec![[0.0f64; L]; n];
     let mut mask = vec![[0.0f64; L]; n];
-    let mut acc = vec![SegmentAcc::<L>::ZERO; n];
-    let mut any_used = [0.0f64; L];
-    if let Some(tr) = trace.as_deref_mut() {
-        tr.start(n, &run);
-    }
     assert!(run.end * n <= data.d.len() && lanes.kappa.len() == n && lanes.ki_t.len() == n && lanes.zeta.len() == n);
     for k in run.init..run.end {
         let row = k * n;
         let predicting = k > run.init;
-        let scoring = k >= run.score_start;
-        let mut any = [0.0f64; L];
         for i in 0..n {
             let rho = data.rho[row + i];
             let z = data.d[row + i] - c[i];
@@ -65,21 +62,8 @@ pub(crate) fn complementary_pi<const L: usize>(
                 delta[i][l] += kappa[l] * e;
                 bias[i][l] -= ki_t[l] * e;
             }
-            if scoring {
-                acc[i].add(data.e[row + i] + c[i], &delta[i], &mask[i]);
-                for l in 0..L {
-                    any[l] += mask[i][l];
-                }
-            }
         }
-        if scoring {
-            for l in 0..L {
-                any_used[l] += if any[l] > 0.0 { 1.0 } else { 0.0 };
-            }
-        }
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.record(data, k, &c, |i| delta[i][0], lane0_bits(&mask));
-        }
+        scorer.step(k, |i| delta[i], &mask);
     }
-    into_scores(data, &acc, any_used, &run)
+    scorer.finish()
 }

@@ -195,6 +195,95 @@ pub(super) fn into_scores<const L: usize>(
     }
 }
 
+/// Scores a run step by step: per segment Σ error², Σ |error| and accelerometer use, the
+/// steps with any accelerometer, and the optional trace. Every kernel but the Markovian one
+/// reports its steps here, so each accumulator sees the same additions in the same order
+/// whichever filter produced them.
+pub(super) struct Scorer<'a, const L: usize> {
+    data: &'a PreparedInputs,
+    run: Run,
+    c: Vec<f64>,
+    acc: Vec<SegmentAcc<L>>,
+    any_used: [f64; L],
+    trace: Option<&'a mut TraceBuffer>,
+}
+
+impl<'a, const L: usize> Scorer<'a, L> {
+    pub(super) fn new(data: &'a PreparedInputs, run: Run, mut trace: Option<&'a mut TraceBuffer>) -> Self {
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.start(data.segments, &run);
+        }
+        Self {
+            data,
+            run,
+            c: data.gyro_offsets(run.init),
+            acc: vec![SegmentAcc::ZERO; data.segments],
+            any_used: [0.0; L],
+            trace,
+        }
+    }
+
+    /// The run's gyro offsets c = θ₀ − Ω[init] per segment.
+    pub(super) fn offsets(&self) -> Vec<f64> {
+        self.c.clone()
+    }
+
+    /// Step `k`: Δθ̂ of each segment in `L` lanes, and where its accelerometer was used.
+    #[inline(always)]
+    pub(super) fn step(&mut self, k: usize, delta: impl Fn(usize) -> [f64; L], mask: &[[f64; L]]) {
+        let n = self.data.segments;
+        let row = k * n;
+        if k >= self.run.score_start {
+            let mut any = [0.0f64; L];
+            for i in 0..n {
+                self.acc[i].add(self.data.e[row + i] + self.c[i], &delta(i), &mask[i]);
+                for l in 0..L {
+                    any[l] += mask[i][l];
+                }
+            }
+            for l in 0..L {
+                self.any_used[l] += if any[l] > 0.0 { 1.0 } else { 0.0 };
+            }
+        }
+        if let Some(tr) = self.trace.as_deref_mut() {
+            tr.record(self.data, k, &self.c, |i| delta(i)[0], lane0_bits(mask));
+        }
+    }
+
+    pub(super) fn finish(self) -> LaneScores<L> {
+        into_scores(self.data, &self.acc, self.any_used, &self.run)
+    }
+}
+
+/// Where a forward pass of per-segment two-state filters reports each step: the states after
+/// the step's update, the covariances predicted for the step (before its update; filled only
+/// when [`Forward::PREDICTED`]) and the accelerometer masks. The causal filters score it
+/// ([`Scorer`]); the smoothers keep it for their backward pass (`rts::Recorder`).
+pub(super) trait Forward<const L: usize> {
+    /// Whether the pass must hand over the predicted covariances.
+    const PREDICTED: bool;
+    fn step(&mut self, k: usize, states: &[TwoState<L>], predicted: &[[[f64; L]; 3]], mask: &[[f64; L]]);
+}
+
+impl<const L: usize> Forward<L> for Scorer<'_, L> {
+    const PREDICTED: bool = false;
+    #[inline(always)]
+    fn step(&mut self, k: usize, states: &[TwoState<L>], _: &[[[f64; L]; 3]], mask: &[[f64; L]]) {
+        Scorer::step(self, k, |i| states[i].xt, mask);
+    }
+}
+
+/// x = 0, P = P₀ for every segment.
+pub(super) fn initial_states<const L: usize>(n: usize, p_theta: [f64; L], p_b: [f64; L]) -> Vec<TwoState<L>> {
+    vec![TwoState { xt: [0.0; L], xb: [0.0; L], p00: p_theta, p01: [0.0; L], p11: p_b }; n]
+}
+
+/// A state's covariance as [`Forward`] hands it over: p00, p01, p11.
+#[inline(always)]
+pub(super) fn covariance<const L: usize>(st: &TwoState<L>) -> [[f64; L]; 3] {
+    [st.p00, st.p01, st.p11]
+}
+
 /// Run the Local (`JOINT = false`) or Matricial (`JOINT = true`) filter.
 #[inline(always)]
 pub fn gated<const L: usize, const JOINT: bool>(
@@ -202,26 +291,36 @@ pub fn gated<const L: usize, const JOINT: bool>(
     lanes: &GatedLanes<L>,
     unreliable: Unreliable,
     run: Run,
-    mut trace: Option<&mut TraceBuffer>,
+    trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
+    let mut scorer = Scorer::new(data, run, trace);
+    let c = scorer.offsets();
+    gated_forward::<L, JOINT, _>(data, lanes, unreliable, run, &c, &mut scorer);
+    scorer.finish()
+}
+
+/// The forward pass of the Local or Matricial filter, reported to `sink`.
+#[inline(always)]
+pub(super) fn gated_forward<const L: usize, const JOINT: bool, S: Forward<L>>(
+    data: &PreparedInputs,
+    lanes: &GatedLanes<L>,
+    unreliable: Unreliable,
+    run: Run,
+    c: &[f64],
+    sink: &mut S,
+) {
     let n = data.segments;
     let t = data.dt;
-    let c = data.gyro_offsets(run.init);
     let zero_mode = unreliable == Unreliable::Zero;
-    let initial = TwoState { xt: [0.0; L], xb: [0.0; L], p00: lanes.p_theta, p01: [0.0; L], p11: lanes.p_b };
-    let mut state = vec![initial; n];
-    let mut acc = vec![SegmentAcc::<L>::ZERO; n];
-    let mut any_used = [0.0f64; L];
+    let mut state = initial_states(n, lanes.p_theta, lanes.p_b);
+    let mut predicted = vec![[[0.0f64; L]; 3]; n];
     // 1.0 where the segment's accelerometer row is in this step's update, else 0.0.
     let mut mask = vec![[0.0f64; L]; n];
-    if let Some(tr) = trace.as_deref_mut() {
-        tr.start(n, &run);
-    }
     assert!(run.end * n <= data.d.len() && lanes.segments.len() == n && c.len() == n);
 
     for k in run.init..run.end {
         let row = k * n;
-        let (d_row, e_row, rho_row) = (&data.d[row..row + n], &data.e[row..row + n], &data.rho[row..row + n]);
+        let (d_row, rho_row) = (&data.d[row..row + n], &data.rho[row..row + n]);
         let predicting = k > run.init;
         // Gating: ρ ≤ ζ, and for the Matricial filter at least two reliable IMUs.
         for ((m, pr), &rho) in mask.iter_mut().zip(&lanes.segments).zip(rho_row) {
@@ -242,12 +341,15 @@ pub fn gated<const L: usize, const JOINT: bool>(
                 }
             }
         }
-        let scoring = k >= run.score_start;
-        let mut any = [0.0f64; L];
         for i in 0..n {
             let (st, pr, m) = (&mut state[i], &lanes.segments[i], &mask[i]);
             if predicting {
                 st.predict(pr, t);
+            }
+            if S::PREDICTED {
+                predicted[i] = covariance(st);
+            }
+            if predicting {
                 // Skip: update where measured. Zero: update always, z = 0 where unreliable.
                 if zero_mode {
                     st.update(&pr.r, d_row[i] - c[i], m, &[1.0; L]);
@@ -255,83 +357,9 @@ pub fn gated<const L: usize, const JOINT: bool>(
                     st.update(&pr.r, d_row[i] - c[i], m, m);
                 }
             }
-            if scoring {
-                acc[i].add(e_row[i] + c[i], &st.xt, m);
-                for l in 0..L {
-                    any[l] += m[l];
-                }
-            }
         }
-        if scoring {
-            for l in 0..L {
-                any_used[l] += if any[l] > 0.0 { 1.0 } else { 0.0 };
-            }
-        }
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.record(data, k, &c, |i| state[i].xt[0], lane0_bits(&mask));
-        }
+        sink.step(k, &state, &predicted, &mask);
     }
-    into_scores(data, &acc, any_used, &run)
-}
-
-/// Complementary-filter parameters of `L` lanes.
-#[derive(Clone, Debug)]
-pub struct ComplementaryLanes<const L: usize> {
-    pub kappa: Vec<[f64; L]>,
-    pub zeta: Vec<[f64; L]>,
-}
-
-/// The 1-D complementary filter in error-state form: the gyro carries the estimate and a
-/// reliable step moves it a fraction κ of the way to the accelerometer angle:
-/// θ̂ = θg + Δ, Δ ← Δ + κ(z − Δ) when ρ ≤ ζ, z = θa − θg.
-#[inline(always)]
-pub fn complementary<const L: usize>(
-    data: &PreparedInputs,
-    lanes: &ComplementaryLanes<L>,
-    run: Run,
-    mut trace: Option<&mut TraceBuffer>,
-) -> LaneScores<L> {
-    let n = data.segments;
-    let c = data.gyro_offsets(run.init);
-    let mut delta = vec![[0.0f64; L]; n];
-    let mut mask = vec![[0.0f64; L]; n];
-    let mut acc = vec![SegmentAcc::<L>::ZERO; n];
-    let mut any_used = [0.0f64; L];
-    if let Some(tr) = trace.as_deref_mut() {
-        tr.start(n, &run);
-    }
-    assert!(run.end * n <= data.d.len() && lanes.kappa.len() == n && lanes.zeta.len() == n);
-    for k in run.init..run.end {
-        let row = k * n;
-        let predicting = k > run.init;
-        let scoring = k >= run.score_start;
-        let mut any = [0.0f64; L];
-        for i in 0..n {
-            let rho = data.rho[row + i];
-            let z = data.d[row + i] - c[i];
-            let (kappa, zeta) = (&lanes.kappa[i], &lanes.zeta[i]);
-            for l in 0..L {
-                let m = if predicting && rho <= zeta[l] { 1.0 } else { 0.0 };
-                mask[i][l] = m;
-                delta[i][l] += m * kappa[l] * (z - delta[i][l]);
-            }
-            if scoring {
-                acc[i].add(data.e[row + i] + c[i], &delta[i], &mask[i]);
-                for l in 0..L {
-                    any[l] += mask[i][l];
-                }
-            }
-        }
-        if scoring {
-            for l in 0..L {
-                any_used[l] += if any[l] > 0.0 { 1.0 } else { 0.0 };
-            }
-        }
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.record(data, k, &c, |i| delta[i][0], lane0_bits(&mask));
-        }
-    }
-    into_scores(data, &acc, any_used, &run)
 }
 
 /// Markovian parameters of `L` lanes.

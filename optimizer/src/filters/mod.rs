@@ -25,7 +25,7 @@ pub(crate) mod vqf;
 
 use std::sync::OnceLock;
 
-use kernels::{ComplementaryLanes, GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
+use kernels::{GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
 pub use params::{
     ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
     InitialCovariance, SegmentModel, SoftSegmentModel, Unreliable,
@@ -219,8 +219,8 @@ enum BatchLanes<const L: usize> {
         lanes: GatedLanes<L>,
     },
     Markovian(MarkovianLanes<L>),
-    Complementary(ComplementaryLanes<L>),
-    ComplementaryPi(complementary_pi::ComplementaryPiLanes<L>),
+    /// Both complementary filters (κ-only: kᵢ = 0).
+    Complementary(complementary_pi::ComplementaryPiLanes<L>),
     Soft(soft::SoftLanes<L>),
 }
 
@@ -303,8 +303,10 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 FilterParams::Complementary { segments } => segments[i],
                 _ => unreachable!("checked: one kind per batch"),
             };
-            BatchLanes::Complementary(ComplementaryLanes {
+            // The κ-only filter is the PI filter without its integral term.
+            BatchLanes::Complementary(complementary_pi::ComplementaryPiLanes {
                 kappa: per_segment(&|p, i| seg(p, i).kappa),
+                ki_t: vec![[0.0; L]; n],
                 zeta: per_segment(&|p, i| seg(p, i).zeta),
             })
         }
@@ -313,7 +315,7 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 FilterParams::ComplementaryPi { segments } => segments[i],
                 _ => unreachable!("checked: one kind per batch"),
             };
-            BatchLanes::ComplementaryPi(complementary_pi::ComplementaryPiLanes {
+            BatchLanes::Complementary(complementary_pi::ComplementaryPiLanes {
                 kappa: per_segment(&|p, i| seg(p, i).kappa),
                 ki_t: per_segment(&|p, i| seg(p, i).ki * t),
                 zeta: per_segment(&|p, i| seg(p, i).zeta),
@@ -365,15 +367,14 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
         BatchLanes::Gated { joint: true, smooth: false, lanes } => {
             kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace)
         }
-        BatchLanes::Gated { joint: false, smooth: true, lanes } => {
-            rts::gated_rts::<L, false>(data, lanes, conv.unreliable, run, trace)
-        }
-        BatchLanes::Gated { joint: true, smooth: true, lanes } => {
-            rts::gated_rts::<L, true>(data, lanes, conv.unreliable, run, trace)
-        }
+        BatchLanes::Gated { joint: false, smooth: true, lanes } => rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
+            kernels::gated_forward::<L, false, _>(data, lanes, conv.unreliable, run, c, rec)
+        }),
+        BatchLanes::Gated { joint: true, smooth: true, lanes } => rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
+            kernels::gated_forward::<L, true, _>(data, lanes, conv.unreliable, run, c, rec)
+        }),
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
-        BatchLanes::Complementary(lanes) => kernels::complementary::<L>(data, lanes, run, trace),
-        BatchLanes::ComplementaryPi(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
+        BatchLanes::Complementary(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
         BatchLanes::Soft(lanes) => soft::soft::<L>(data, lanes, run, trace),
     }
 }

@@ -16,7 +16,7 @@
 //! lane-wise like the other kernels (bit-identical batches, tested) and checked against the
 //! dense textbook filter with the same time-varying R (`tests/filters.rs`).
 
-use super::kernels::{GatedSegmentLanes, LaneScores, SegmentAcc, TraceBuffer, TwoState, into_scores, lane0_bits};
+use super::kernels::{Forward, GatedSegmentLanes, LaneScores, Scorer, TraceBuffer, covariance, initial_states};
 use super::prepared::{PreparedInputs, Run};
 
 /// `soft` parameters of `L` lanes.
@@ -38,36 +38,50 @@ pub(crate) fn soft<const L: usize>(
     data: &PreparedInputs,
     lanes: &SoftLanes<L>,
     run: Run,
-    mut trace: Option<&mut TraceBuffer>,
+    trace: Option<&mut TraceBuffer>,
 ) -> LaneScores<L> {
+    let mut scorer = Scorer::new(data, run, trace);
+    let c = scorer.offsets();
+    soft_forward(data, lanes, run, &c, &mut scorer);
+    scorer.finish()
+}
+
+/// The forward pass of the `soft` filter, reported to `sink` (also `soft-rts`'s).
+#[inline(always)]
+pub(super) fn soft_forward<const L: usize, S: Forward<L>>(
+    data: &PreparedInputs,
+    lanes: &SoftLanes<L>,
+    run: Run,
+    c: &[f64],
+    sink: &mut S,
+) {
     let n = data.segments;
     let t = data.dt;
-    let c = data.gyro_offsets(run.init);
-    let initial = TwoState { xt: [0.0; L], xb: [0.0; L], p00: lanes.p_theta, p01: [0.0; L], p11: lanes.p_b };
-    let mut state = vec![initial; n];
-    let mut acc = vec![SegmentAcc::<L>::ZERO; n];
-    let mut any_used = [0.0f64; L];
+    let mut state = initial_states(n, lanes.p_theta, lanes.p_b);
+    let mut predicted = vec![[[0.0f64; L]; 3]; n];
     let mut mask = vec![[0.0f64; L]; n];
-    if let Some(tr) = trace.as_deref_mut() {
-        tr.start(n, &run);
-    }
     assert!(
         run.end * n <= data.d.len()
             && lanes.segments.len() == n
             && lanes.inv_rho0_sq.len() == n
             && lanes.inv_omega0_sq.len() == n
+            && c.len() == n
     );
     for k in run.init..run.end {
         let row = k * n;
         let predicting = k > run.init;
-        let scoring = k >= run.score_start;
         let used = if predicting { 1.0 } else { 0.0 };
         for i in 0..n {
             let st = &mut state[i];
             mask[i] = [used; L];
+            let pr = &lanes.segments[i];
             if predicting {
-                let pr = &lanes.segments[i];
                 st.predict(pr, t);
+            }
+            if S::PREDICTED {
+                predicted[i] = covariance(st);
+            }
+            if predicting {
                 let rho = data.rho[row + i];
                 let rate = data.inputs.segments[i].rate_deg_s[k];
                 let (rho2, rate2) = (rho * rho, rate * rate);
@@ -76,18 +90,7 @@ pub(crate) fn soft<const L: usize>(
                 });
                 st.update(&r, data.d[row + i] - c[i], &[1.0; L], &[1.0; L]);
             }
-            if scoring {
-                acc[i].add(data.e[row + i] + c[i], &st.xt, &mask[i]);
-            }
         }
-        if scoring {
-            for a in any_used.iter_mut() {
-                *a += used;
-            }
-        }
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.record(data, k, &c, |i| state[i].xt[0], lane0_bits(&mask));
-        }
+        sink.step(k, &state, &predicted, &mask);
     }
-    into_scores(data, &acc, any_used, &run)
 }
