@@ -137,7 +137,19 @@ fn filters_all_tunes_every_filter_and_reports_the_vqf_baseline() {
         result["config"]["filters"].as_array().unwrap().iter().map(|f| f.as_str().unwrap()).collect();
     assert_eq!(
         filters,
-        ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"]
+        [
+            "local",
+            "matricial",
+            "markovian",
+            "complementary",
+            "complementary-pi",
+            "soft",
+            "lp-local",
+            "local-rts",
+            "matricial-rts",
+            "soft-rts",
+            "lp-local-rts",
+        ]
     );
     let methods: std::collections::BTreeSet<&str> =
         result["results"].as_array().unwrap().iter().map(|r| r["filter"].as_str().unwrap()).collect();

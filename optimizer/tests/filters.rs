@@ -10,7 +10,7 @@ use nalgebra::{DMatrix, DVector};
 use optimizer::filters::dense::{self, DenseKalman};
 use optimizer::filters::{
     Baseline, ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
-    Isa, PreparedInputs, Run, SegmentModel, SoftSegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many,
+    Isa, LpSegmentModel, PreparedInputs, Run, SegmentModel, SoftSegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many,
     evaluate_many_with, trace,
 };
 use optimizer::inputs::FilterInputs;
@@ -55,16 +55,35 @@ fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -
         FilterKind::MatricialRts => {
             FilterParams::MatricialRts { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
         }
-        FilterKind::Soft => FilterParams::Soft {
-            segments: (0..n)
+        FilterKind::Soft | FilterKind::SoftRts => {
+            let segments = (0..n)
                 .map(|_| SoftSegmentModel {
                     model: random_model(rng),
                     rho0: log_uniform(rng, 0.01, 10.0),
                     omega0: log_uniform(rng, 1.0, 1000.0),
                 })
-                .collect(),
-            p_theta: None,
-        },
+                .collect();
+            if kind == FilterKind::Soft {
+                FilterParams::Soft { segments, p_theta: None }
+            } else {
+                FilterParams::SoftRts { segments, p_theta: None }
+            }
+        }
+        FilterKind::LpLocal | FilterKind::LpLocalRts => {
+            let segments = (0..n)
+                .map(|_| LpSegmentModel {
+                    model: random_model(rng),
+                    zeta: log_uniform(rng, 0.01, 3.0),
+                    tau_lp: log_uniform(rng, 0.1, 10.0),
+                    sigma2_lp: log_uniform(rng, 0.01, 100.0),
+                })
+                .collect();
+            if kind == FilterKind::LpLocal {
+                FilterParams::LpLocal { segments, p_theta: None }
+            } else {
+                FilterParams::LpLocalRts { segments, p_theta: None }
+            }
+        }
         FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
             segments: (0..n)
                 .map(|_| ComplementaryPiSegment {
@@ -681,4 +700,101 @@ fn metrics_of_a_trace_agree_with_its_estimates() {
             assert!((used - tr.evaluation.segments[i].accel_fraction).abs() < 1e-12);
         }
     }
+}
+
+/// θ̂ of the dense `soft` filter (or its RTS smoother), segment by segment.
+fn dense_soft(inputs: &FilterInputs, params: &FilterParams, conv: &Conventions, init: usize, end: usize) -> Vec<Vec<f64>> {
+    let (FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. }) = params else {
+        unreachable!("soft parameters")
+    };
+    let smooth = params.kind() == FilterKind::SoftRts;
+    let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+    segments
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let seg = &inputs.segments[i];
+            let theta_g = inputs.gyro_angle_deg(i, init, end);
+            let kf = DenseKalman::for_segments(&[s.model], inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+            let xs = dense::forward_backward(kf, init, end, smooth, |k, kf| {
+                let r = s.model.sigma2_a
+                    * (1.0 + (seg.reliability[k] / s.rho0).powi(2) + (seg.rate_deg_s[k] / s.omega0).powi(2));
+                let z = DVector::from_element(1, seg.accel_angle_deg[k] - theta_g[k - init]);
+                kf.update(&h, &z, &DVector::from_element(1, r));
+            });
+            (0..end - init).map(|j| theta_g[j] + xs[j][0]).collect()
+        })
+        .collect()
+}
+
+#[test]
+fn lp_local_and_the_new_smoothers_match_their_dense_references() {
+    let inputs = common::synthetic_inputs(31, 4, 900);
+    let data = PreparedInputs::new(inputs.clone());
+    // Without 6-D signals the prepared low-pass input has magnitude g.
+    let norm = vec![vec![inputs.config.gravity; inputs.len()]; 4];
+    let mut rng = SeededRng::new(37, 0);
+    let conv = Conventions::default();
+    for kind in [FilterKind::LpLocal, FilterKind::LpLocalRts, FilterKind::SoftRts] {
+        for trial in 0..4 {
+            let params = random_params(kind, &mut rng, &inputs);
+            let (init, end) = (20 + 41 * trial, 20 + 41 * trial + 700);
+            let tr = trace(&data, &params, &conv, Run::cold(init, end));
+            let reference = match kind {
+                FilterKind::SoftRts => dense_soft(&inputs, &params, &conv, init, end),
+                _ => dense::lp_local(&inputs, &norm, &params, &conv, init, end, kind == FilterKind::LpLocalRts),
+            };
+            let diff = max_abs_diff(&tr.estimate_deg, &reference);
+            assert!(diff < 1e-9, "{kind} trial {trial}: kernel and dense reference differ by {diff:e}°");
+            // The low-passed row uses the accelerometer at every step after the first.
+            let expected = (end - init - 1) as f64 / (end - init) as f64;
+            assert!((tr.evaluation.accel_fraction - expected).abs() < 1e-12, "{kind}");
+        }
+    }
+}
+
+#[test]
+fn the_new_smoothers_improve_on_the_causal_filters_they_smooth() {
+    let inputs = common::synthetic_inputs(43, 4, 3000);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(47, 0);
+    let conv = Conventions::default();
+    let run = Run { init: 0, score_start: 500, end: 3000 };
+    for (causal, smoother) in [(FilterKind::Soft, FilterKind::SoftRts), (FilterKind::LpLocal, FilterKind::LpLocalRts)] {
+        for _ in 0..4 {
+            let c = random_params(causal, &mut rng, &inputs);
+            let s = match c.clone() {
+                FilterParams::Soft { segments, p_theta } => FilterParams::SoftRts { segments, p_theta },
+                FilterParams::LpLocal { segments, p_theta } => FilterParams::LpLocalRts { segments, p_theta },
+                _ => unreachable!("a causal filter with a smoother"),
+            };
+            assert_eq!(s.kind(), smoother);
+            let (ce, se) = (evaluate(&data, &c, &conv, run), evaluate(&data, &s, &conv, run));
+            assert!(se.mean_rmse_deg < ce.mean_rmse_deg, "{smoother}: {} ≥ {}", se.mean_rmse_deg, ce.mean_rmse_deg);
+            assert_eq!(se.accel_fraction, ce.accel_fraction);
+        }
+    }
+}
+
+/// The low-passed row is what lets `lp-local` recover from a cold start in swing: started
+/// with its gyro angle 20° off (the accelerometer angle of a bad first sample), with the raw
+/// row gated off, it is within a degree after a few low-pass time constants, where the
+/// gyro alone keeps the 20°.
+#[test]
+fn lp_local_recovers_from_a_bad_initial_angle_through_the_low_passed_row() {
+    let mut inputs = common::synthetic_inputs(53, 1, 3000);
+    let seg = &mut inputs.segments[0];
+    // θg starts at θa[init]: make that sample 20° off.
+    seg.accel_angle_deg[0] += 20.0;
+    let data = PreparedInputs::new(inputs);
+    let run = Run { init: 0, score_start: 1000, end: 3000 };
+    let model = SegmentModel { sigma2_g: 1e-4, sigma2_bg: 1e-8, tau_g: 1e3, sigma2_a: 1.0 };
+    let lp = FilterParams::LpLocal {
+        segments: vec![LpSegmentModel { model, zeta: 1e-12, tau_lp: 2.0, sigma2_lp: 1.0 }],
+        p_theta: None,
+    };
+    let gyro = evaluate_baseline(&data, Baseline::GyroOnly, run);
+    let e = evaluate(&data, &lp, &Conventions::default(), run);
+    assert!(gyro.mean_rmse_deg > 15.0, "the gyro keeps the bad start: {}", gyro.mean_rmse_deg);
+    assert!(e.mean_rmse_deg < 1.0, "lp-local recovers: {}", e.mean_rmse_deg);
 }

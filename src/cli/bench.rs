@@ -40,8 +40,11 @@ fn target(kind: FilterKind) -> Option<f64> {
         FilterKind::Complementary
         | FilterKind::ComplementaryPi
         | FilterKind::Soft
+        | FilterKind::LpLocal
         | FilterKind::LocalRts
-        | FilterKind::MatricialRts => None,
+        | FilterKind::MatricialRts
+        | FilterKind::SoftRts
+        | FilterKind::LpLocalRts => None,
     }
 }
 

@@ -19,7 +19,8 @@ pub struct TuneArgs {
     #[arg(required = true)]
     pub trial_dirs: Vec<PathBuf>,
     /// Filters to tune, comma separated: local, matricial, markovian, complementary,
-    /// complementary-pi, soft, local-rts, matricial-rts (RTS-smoothed, offline); or `all` for every filter the trials support (the baselines
+    /// complementary-pi, soft, lp-local, local-rts, matricial-rts, soft-rts, lp-local-rts
+    /// (RTS-smoothed, offline); or `all` for every filter the trials support (the baselines
     /// gyro-only, accel-only and vqf are always reported).
     #[arg(long, value_delimiter = ',', value_parser = parse_filter)]
     pub filters: Option<Vec<FilterChoice>>,

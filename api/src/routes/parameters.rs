@@ -15,8 +15,8 @@ use crate::store::ParameterQuery;
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct ParametersQuery {
-    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `local-rts`,
-    /// `matricial-rts`.
+    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `lp-local`,
+    /// `local-rts`, `matricial-rts`, `soft-rts`, `lp-local-rts`.
     pub filter: Option<optimizer::filters::FilterKind>,
     /// Calibration name.
     pub calibration: Option<String>,

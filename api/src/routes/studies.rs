@@ -41,8 +41,8 @@ pub struct CreateStudyRequest {
     pub trials: Vec<i64>,
     /// A whole `StudyConfig` (the `config` object of a result); fields left out keep their defaults.
     pub config: Option<StudyConfig>,
-    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `local-rts`,
-    /// `matricial-rts`.
+    /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `lp-local`,
+    /// `local-rts`, `matricial-rts`, `soft-rts`, `lp-local-rts`.
     pub filters: Option<Vec<FilterKind>>,
     /// Calibration names (file stems); default all of the trial's.
     pub calibrations: Option<Vec<String>>,

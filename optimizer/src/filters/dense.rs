@@ -199,6 +199,9 @@ pub fn run(
         FilterParams::Complementary { .. }
         | FilterParams::ComplementaryPi { .. }
         | FilterParams::Soft { .. }
+        | FilterParams::SoftRts { .. }
+        | FilterParams::LpLocal { .. }
+        | FilterParams::LpLocalRts { .. }
         | FilterParams::LocalRts { .. }
         | FilterParams::MatricialRts { .. } => {
             panic!("the dense reference covers the Kalman filters only")
@@ -217,4 +220,95 @@ fn block_diag(filters: &[DenseKalman]) -> DMatrix<f64> {
         at += k;
     }
     out
+}
+
+/// Run `kf` over `init..end` — at the first sample nothing, at every later one
+/// [`DenseKalman::predict`] then `update(k, kf)` — and return the filtered state after each
+/// step, and with `smooth` the Rauch–Tung–Striebel smoothed states instead (full matrices:
+/// `C = P Fᵀ (P⁻)⁻¹`, `x̂ₛ[k] = x̂[k] + C (x̂ₛ[k+1] − F x̂[k])`).
+pub fn forward_backward(
+    mut kf: DenseKalman,
+    init: usize,
+    end: usize,
+    smooth: bool,
+    mut update: impl FnMut(usize, &mut DenseKalman),
+) -> Vec<DVector<f64>> {
+    let (mut xf, mut pf, mut pp) = (Vec::new(), Vec::new(), Vec::new());
+    for k in init..end {
+        if k > init {
+            kf.predict();
+        }
+        pp.push(kf.p.clone());
+        if k > init {
+            update(k, &mut kf);
+        }
+        xf.push(kf.x.clone());
+        pf.push(kf.p.clone());
+    }
+    if !smooth {
+        return xf;
+    }
+    let len = end - init;
+    let mut xs = xf.clone();
+    for j in (0..len - 1).rev() {
+        let c = &pf[j] * kf.f.transpose() * pp[j + 1].clone().try_inverse().expect("P⁻ is invertible");
+        xs[j] = &xf[j] + c * (&xs[j + 1] - &kf.f * &xf[j]);
+    }
+    xs
+}
+
+/// The `lp-local` filter (or, with `smooth`, `lp-local-rts`) written out: per segment a
+/// dense two-state filter; at each step after the first, the raw accelerometer row when
+/// ρ ≤ ζ, then the row of VQF's own low-pass (`vqf::LowPass`, checked against the authors'
+/// implementation) of `‖f‖(cos z, sin z)`, z = θa − θg, as a measurement of Δθ − λΔb with
+/// λ the low-pass's lag. `norm[i][k]` is ‖f‖ of segment i. Returns θ̂ per segment.
+pub fn lp_local(
+    inputs: &FilterInputs,
+    norm: &[Vec<f64>],
+    params: &FilterParams,
+    conv: &Conventions,
+    init: usize,
+    end: usize,
+    smooth: bool,
+) -> Vec<Vec<f64>> {
+    let (FilterParams::LpLocal { segments, .. } | FilterParams::LpLocalRts { segments, .. }) = params else {
+        panic!("lp-local parameters expected")
+    };
+    let dt = inputs.dt;
+    let p_theta = params.p_theta().unwrap_or(conv.p0.p_theta);
+    segments
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let seg = &inputs.segments[i];
+            let theta_g = inputs.gyro_angle_deg(i, init, end);
+            let tau = s.tau_lp.max(dt);
+            let mut lp = super::vqf::LowPass::<2>::new(tau, dt);
+            let lp_out: Vec<[f64; 2]> = (init..end)
+                .map(|k| {
+                    let z = (seg.accel_angle_deg[k] - theta_g[k - init]).to_radians();
+                    lp.step([norm[i][k] * z.cos(), norm[i][k] * z.sin()])
+                })
+                .collect();
+            let kf = DenseKalman::for_segments(&[s.model], dt, p_theta, conv.p0.p_b);
+            let xs = forward_backward(kf, init, end, smooth, |k, kf| {
+                if seg.reliability[k] <= s.zeta {
+                    let h = DMatrix::from_row_slice(1, 2, &[1.0, 0.0]);
+                    let z = seg.accel_angle_deg[k] - theta_g[k - init];
+                    kf.update(&h, &DVector::from_element(1, z), &DVector::from_element(1, s.model.sigma2_a));
+                }
+                // Sample n of the run (from 1): the low-pass returned the running mean while
+                // the n − 1 samples before had not yet filled τ.
+                let n = (k - init + 1) as f64;
+                let warming = (n - 1.0) * dt < tau;
+                let lag = if warming { (n - 1.0) * dt / 2.0 } else { tau };
+                let inflation = if warming { (tau / (n * dt)).max(1.0).powi(2) } else { 1.0 };
+                let m = lp_out[k - init];
+                let y = m[1].atan2(m[0]).to_degrees();
+                let h = DMatrix::from_row_slice(1, 2, &[1.0, -lag]);
+                kf.update(&h, &DVector::from_element(1, y), &DVector::from_element(1, s.sigma2_lp * inflation));
+            });
+            (0..end - init).map(|j| theta_g[j] + xs[j][0]).collect()
+        })
+        .collect()
 }

@@ -149,6 +149,26 @@ impl<const L: usize> TwoState<L> {
     }
 }
 
+impl<const L: usize> TwoState<L> {
+    /// The scalar update with H = [1, h] at every lane: measurement `z`, variance `r`.
+    /// With v = P Hᵀ and S = H v + r: x += v (z − H x)/S, P −= v vᵀ/S (each pair once).
+    #[inline(always)]
+    pub(super) fn update_row(&mut self, h: &[f64; L], r: &[f64; L], z: &[f64; L]) {
+        for l in 0..L {
+            let v0 = self.p00[l] + h[l] * self.p01[l];
+            let v1 = self.p01[l] + h[l] * self.p11[l];
+            let inv = 1.0 / (v0 + h[l] * v1 + r[l]);
+            let (k0, k1) = (v0 * inv, v1 * inv);
+            let nu = z[l] - (self.xt[l] + h[l] * self.xb[l]);
+            self.xt[l] += k0 * nu;
+            self.xb[l] += k1 * nu;
+            self.p00[l] -= k0 * v0;
+            self.p01[l] -= k0 * v1;
+            self.p11[l] -= k1 * v1;
+        }
+    }
+}
+
 /// One segment's scores in `L` lanes.
 #[derive(Clone, Copy, Debug)]
 pub(super) struct SegmentAcc<const L: usize> {

@@ -13,6 +13,7 @@
 pub(crate) mod complementary_pi;
 #[cfg(any(test, feature = "dense-reference"))]
 pub mod dense;
+pub(crate) mod lp_local;
 pub(crate) mod rts;
 pub(crate) mod soft;
 // Crate-private: the lane types run AVX-512/AVX2 instructions from safe methods, which is
@@ -28,7 +29,7 @@ use std::sync::OnceLock;
 use kernels::{GatedLanes, LaneScores, MarkovianLanes, TraceBuffer};
 pub use params::{
     ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
-    InitialCovariance, SegmentModel, SoftSegmentModel, Unreliable,
+    InitialCovariance, LpSegmentModel, SegmentModel, SoftSegmentModel, Unreliable,
 };
 pub use prepared::{PreparedInputs, Run};
 pub use vqf::SegmentImu6;
@@ -204,7 +205,10 @@ fn to_evaluation<const L: usize>(
         | FilterKind::LocalRts
         | FilterKind::Complementary
         | FilterKind::ComplementaryPi
-        | FilterKind::Soft => segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64,
+        | FilterKind::Soft
+        | FilterKind::SoftRts
+        | FilterKind::LpLocal
+        | FilterKind::LpLocalRts => segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64,
         FilterKind::Matricial | FilterKind::MatricialRts | FilterKind::Markovian => s.any_used[lane] / n,
     };
     Evaluation::from_segments(segments, accel)
@@ -221,7 +225,10 @@ enum BatchLanes<const L: usize> {
     Markovian(MarkovianLanes<L>),
     /// Both complementary filters (κ-only: kᵢ = 0).
     Complementary(complementary_pi::ComplementaryPiLanes<L>),
-    Soft(soft::SoftLanes<L>),
+    /// `soft`, filtered or RTS-smoothed.
+    Soft { smooth: bool, lanes: soft::SoftLanes<L> },
+    /// `lp-local`, filtered or RTS-smoothed.
+    Lp { smooth: bool, lanes: lp_local::LpLanes<L> },
 }
 
 fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
@@ -243,8 +250,34 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
             | FilterParams::Matricial { segments, .. }
             | FilterParams::LocalRts { segments, .. }
             | FilterParams::MatricialRts { segments, .. } => (segments[i].model, segments[i].zeta),
+            FilterParams::LpLocal { segments, .. } | FilterParams::LpLocalRts { segments, .. } => {
+                (segments[i].model, segments[i].zeta)
+            }
+            FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. } => {
+                (segments[i].model, f64::INFINITY)
+            }
             _ => unreachable!("checked: one kind per batch"),
         }
+    };
+    // The discretised two-state model (and gate) of every segment.
+    let two_state = || -> Vec<kernels::GatedSegmentLanes<L>> {
+        (0..n)
+            .map(|i| {
+                let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
+                    std::array::from_fn(|l| {
+                        let (m, z) = gated_model(lane(l), i);
+                        f(m, z)
+                    })
+                };
+                kernels::GatedSegmentLanes {
+                    qg: lane_of(&|m, _| t * m.sigma2_g),
+                    qb: lane_of(&|m, _| t * m.sigma2_bg),
+                    a: lane_of(&|m, _| 1.0 - t / m.tau_g),
+                    r: lane_of(&|m, _| m.sigma2_a),
+                    zeta: lane_of(&|_, z| z),
+                }
+            })
+            .collect()
     };
     match kind {
         FilterKind::Local | FilterKind::Matricial | FilterKind::LocalRts | FilterKind::MatricialRts => {
@@ -252,23 +285,7 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 joint: matches!(kind, FilterKind::Matricial | FilterKind::MatricialRts),
                 smooth: matches!(kind, FilterKind::LocalRts | FilterKind::MatricialRts),
                 lanes: GatedLanes {
-                    segments: (0..n)
-                        .map(|i| {
-                            let lane_of = |f: &dyn Fn(SegmentModel, f64) -> f64| -> [f64; L] {
-                                std::array::from_fn(|l| {
-                                    let (m, z) = gated_model(lane(l), i);
-                                    f(m, z)
-                                })
-                            };
-                            kernels::GatedSegmentLanes {
-                                qg: lane_of(&|m, _| t * m.sigma2_g),
-                                qb: lane_of(&|m, _| t * m.sigma2_bg),
-                                a: lane_of(&|m, _| 1.0 - t / m.tau_g),
-                                r: lane_of(&|m, _| m.sigma2_a),
-                                zeta: lane_of(&|_, z| z),
-                            }
-                        })
-                        .collect(),
+                    segments: two_state(),
                     p_theta,
                     p_b,
                 },
@@ -321,31 +338,39 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 zeta: per_segment(&|p, i| seg(p, i).zeta),
             })
         }
-        FilterKind::Soft => {
+        FilterKind::Soft | FilterKind::SoftRts => {
             let seg = |p: &FilterParams, i: usize| match p {
-                FilterParams::Soft { segments, .. } => segments[i],
+                FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. } => segments[i],
                 _ => unreachable!("checked: one kind per batch"),
             };
-            BatchLanes::Soft(soft::SoftLanes {
-                segments: (0..n)
-                    .map(|i| {
-                        let lane_of = |f: &dyn Fn(SegmentModel) -> f64| -> [f64; L] {
-                            std::array::from_fn(|l| f(seg(lane(l), i).model))
-                        };
-                        kernels::GatedSegmentLanes {
-                            qg: lane_of(&|m| t * m.sigma2_g),
-                            qb: lane_of(&|m| t * m.sigma2_bg),
-                            a: lane_of(&|m| 1.0 - t / m.tau_g),
-                            r: lane_of(&|m| m.sigma2_a),
-                            zeta: [f64::INFINITY; L],
-                        }
-                    })
-                    .collect(),
-                inv_rho0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).rho0 * seg(p, i).rho0)),
-                inv_omega0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).omega0 * seg(p, i).omega0)),
-                p_theta,
-                p_b,
-            })
+            BatchLanes::Soft {
+                smooth: kind == FilterKind::SoftRts,
+                lanes: soft::SoftLanes {
+                    segments: two_state(),
+                    inv_rho0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).rho0 * seg(p, i).rho0)),
+                    inv_omega0_sq: per_segment(&|p, i| 1.0 / (seg(p, i).omega0 * seg(p, i).omega0)),
+                    p_theta,
+                    p_b,
+                },
+            }
+        }
+        FilterKind::LpLocal | FilterKind::LpLocalRts => {
+            let seg = |p: &FilterParams, i: usize| match p {
+                FilterParams::LpLocal { segments, .. } | FilterParams::LpLocalRts { segments, .. } => segments[i],
+                _ => unreachable!("checked: one kind per batch"),
+            };
+            BatchLanes::Lp {
+                smooth: kind == FilterKind::LpLocalRts,
+                lanes: lp_local::LpLanes {
+                    segments: two_state(),
+                    lp: (0..n)
+                        .map(|i| lp_local::LowPassLanes::new(std::array::from_fn(|l| seg(lane(l), i).tau_lp), t))
+                        .collect(),
+                    r_lp: per_segment(&|p, i| seg(p, i).sigma2_lp),
+                    p_theta,
+                    p_b,
+                },
+            }
         }
     }
 }
@@ -375,7 +400,14 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
         }),
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
-        BatchLanes::Soft(lanes) => soft::soft::<L>(data, lanes, run, trace),
+        BatchLanes::Soft { smooth: false, lanes } => soft::soft::<L>(data, lanes, run, trace),
+        BatchLanes::Soft { smooth: true, lanes } => {
+            rts::smoothed(data, &lanes.segments, run, trace, |c, rec| soft::soft_forward(data, lanes, run, c, rec))
+        }
+        BatchLanes::Lp { smooth: false, lanes } => lp_local::lp_local::<L>(data, lanes, run, trace),
+        BatchLanes::Lp { smooth: true, lanes } => rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
+            lp_local::lp_forward(data, lanes, run, c, rec)
+        }),
     }
 }
 

@@ -25,25 +25,38 @@ pub enum FilterKind {
     ComplementaryPi,
     /// The Local filter with soft accelerometer gating: R grows with ρ and the angular rate.
     Soft,
+    /// The Local filter plus a second row every step: the accelerometer low-passed in the
+    /// gyro's almost-inertial frame (VQF's idea in one dimension), with its lag modelled.
+    #[serde(rename = "lp-local")]
+    LpLocal,
     /// The Local filter with Rauch–Tung–Striebel smoothing (offline, not causal).
     #[serde(rename = "local-rts")]
     LocalRts,
     /// The Matricial filter with Rauch–Tung–Striebel smoothing (offline, not causal).
     #[serde(rename = "matricial-rts")]
     MatricialRts,
+    /// The soft filter with Rauch–Tung–Striebel smoothing (offline, not causal).
+    #[serde(rename = "soft-rts")]
+    SoftRts,
+    /// The lp-local filter with Rauch–Tung–Striebel smoothing (offline, not causal).
+    #[serde(rename = "lp-local-rts")]
+    LpLocalRts,
 }
 
 impl FilterKind {
     /// Every filter kftune has (`--filters all`).
-    pub const ALL: [FilterKind; 8] = [
+    pub const ALL: [FilterKind; 11] = [
         FilterKind::Local,
         FilterKind::Matricial,
         FilterKind::Markovian,
         FilterKind::Complementary,
         FilterKind::ComplementaryPi,
         FilterKind::Soft,
+        FilterKind::LpLocal,
         FilterKind::LocalRts,
         FilterKind::MatricialRts,
+        FilterKind::SoftRts,
+        FilterKind::LpLocalRts,
     ];
     /// The filters a study tunes when it names none: the paper's three and its simple peer.
     pub const DEFAULT: [FilterKind; 4] =
@@ -61,6 +74,9 @@ impl FilterKind {
             FilterKind::Soft => "soft",
             FilterKind::LocalRts => "local-rts",
             FilterKind::MatricialRts => "matricial-rts",
+            FilterKind::LpLocal => "lp-local",
+            FilterKind::SoftRts => "soft-rts",
+            FilterKind::LpLocalRts => "lp-local-rts",
         }
     }
 
@@ -72,6 +88,11 @@ impl FilterKind {
 
     pub fn is_kalman(self) -> bool {
         !matches!(self, FilterKind::Complementary | FilterKind::ComplementaryPi)
+    }
+
+    /// Whether the filter is a Rauch–Tung–Striebel smoother (offline: not causal).
+    pub fn is_smoother(self) -> bool {
+        matches!(self, FilterKind::LocalRts | FilterKind::MatricialRts | FilterKind::SoftRts | FilterKind::LpLocalRts)
     }
 }
 
@@ -154,6 +175,21 @@ pub struct SoftSegmentModel {
     pub omega0: f64,
 }
 
+/// One segment of the `lp-local` filter: the Local model and gate, and the low-passed row.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct LpSegmentModel {
+    #[serde(flatten)]
+    pub model: SegmentModel,
+    /// ζ of the raw accelerometer row, m/s².
+    pub zeta: f64,
+    /// τ_lp, s: the time constant of the low-pass in the gyro frame (VQF's τ_acc).
+    pub tau_lp: f64,
+    /// σ²_lp, deg²: the variance of the low-passed row once the low-pass has warmed up.
+    pub sigma2_lp: f64,
+}
+
 /// A filter's tunable parameters. Segment and joint vectors follow the trial's order.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
@@ -203,6 +239,24 @@ pub enum FilterParams {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         p_theta: Option<f64>,
     },
+    #[serde(rename = "lp-local")]
+    LpLocal {
+        segments: Vec<LpSegmentModel>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
+    #[serde(rename = "soft-rts")]
+    SoftRts {
+        segments: Vec<SoftSegmentModel>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
+    #[serde(rename = "lp-local-rts")]
+    LpLocalRts {
+        segments: Vec<LpSegmentModel>,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
 }
 
 impl FilterParams {
@@ -216,6 +270,9 @@ impl FilterParams {
             FilterParams::Soft { .. } => FilterKind::Soft,
             FilterParams::LocalRts { .. } => FilterKind::LocalRts,
             FilterParams::MatricialRts { .. } => FilterKind::MatricialRts,
+            FilterParams::LpLocal { .. } => FilterKind::LpLocal,
+            FilterParams::SoftRts { .. } => FilterKind::SoftRts,
+            FilterParams::LpLocalRts { .. } => FilterKind::LpLocalRts,
         }
     }
 
@@ -228,7 +285,8 @@ impl FilterParams {
             FilterParams::Markovian { segments, .. } => segments.len(),
             FilterParams::Complementary { segments } => segments.len(),
             FilterParams::ComplementaryPi { segments } => segments.len(),
-            FilterParams::Soft { segments, .. } => segments.len(),
+            FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. } => segments.len(),
+            FilterParams::LpLocal { segments, .. } | FilterParams::LpLocalRts { segments, .. } => segments.len(),
         }
     }
 
@@ -239,6 +297,9 @@ impl FilterParams {
             | FilterParams::Matricial { p_theta, .. }
             | FilterParams::Markovian { p_theta, .. }
             | FilterParams::Soft { p_theta, .. }
+            | FilterParams::SoftRts { p_theta, .. }
+            | FilterParams::LpLocal { p_theta, .. }
+            | FilterParams::LpLocalRts { p_theta, .. }
             | FilterParams::LocalRts { p_theta, .. }
             | FilterParams::MatricialRts { p_theta, .. } => *p_theta,
             FilterParams::Complementary { .. } | FilterParams::ComplementaryPi { .. } => None,
@@ -312,11 +373,19 @@ impl FilterParams {
                     positive(&format!("segments[{i}].zeta"), s.zeta)?;
                 }
             }
-            FilterParams::Soft { segments, .. } => {
+            FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. } => {
                 for (i, s) in segments.iter().enumerate() {
                     check_model(i, &s.model)?;
                     positive(&format!("segments[{i}].rho0"), s.rho0)?;
                     positive(&format!("segments[{i}].omega0"), s.omega0)?;
+                }
+            }
+            FilterParams::LpLocal { segments, .. } | FilterParams::LpLocalRts { segments, .. } => {
+                for (i, s) in segments.iter().enumerate() {
+                    check_model(i, &s.model)?;
+                    positive(&format!("segments[{i}].zeta"), s.zeta)?;
+                    positive(&format!("segments[{i}].tau_lp"), s.tau_lp)?;
+                    positive(&format!("segments[{i}].sigma2_lp"), s.sigma2_lp)?;
                 }
             }
         }

@@ -38,6 +38,10 @@ pub struct PreparedInputs {
     /// `referenced[k * segments + i]`: how many of samples `0..k` have a reference for
     /// segment i (NaN reference = a gap, not scored); `len + 1` rows.
     pub referenced: Vec<u32>,
+    /// `lp_in[k * segments + i]`: the sagittal accelerometer vector in the frame of Ω,
+    /// ‖f‖(cos d, sin d) with d = θa − Ω, for the `lp-local` filter's low-pass. ‖f‖ is the
+    /// magnitude of the two sagittal axes when the 6-D signals are attached, else g.
+    pub lp_in: Vec<[f64; 2]>,
     /// Every segment's 6-D signals, for the `vqf` baseline (absent for inputs built from
     /// sagittal signals only).
     pub imu6: Option<Vec<super::vqf::SegmentImu6>>,
@@ -110,7 +114,10 @@ impl PreparedInputs {
                 referenced[(k + 1) * n + i] = referenced[k * n + i] + has;
             }
         }
+        let g = inputs.config.gravity;
+        let lp_in = d.iter().map(|&d| gyro_frame(g, d)).collect();
         Self {
+            lp_in,
             segments: n,
             joints: nj,
             len,
@@ -138,6 +145,13 @@ impl PreparedInputs {
     pub fn with_imu6(mut self, imu6: Vec<super::vqf::SegmentImu6>) -> Self {
         assert_eq!(imu6.len(), self.segments, "one 6-D signal set per segment");
         assert!(imu6.iter().all(|s| s.acc.iter().chain(&s.gyr_deg_s).all(|v| v.len() == self.len)));
+        for (i, s) in imu6.iter().enumerate() {
+            for k in 0..self.len {
+                let f = [s.acc[0][k], s.acc[1][k], s.acc[2][k]];
+                let norm = s.mapping.accel_sin_axis.pick(f).hypot(s.mapping.accel_cos_axis.pick(f));
+                self.lp_in[k * self.segments + i] = gyro_frame(norm, self.d[k * self.segments + i]);
+            }
+        }
         self.imu6 = Some(imu6);
         self
     }
@@ -146,4 +160,10 @@ impl PreparedInputs {
     pub fn gyro_offsets(&self, init: usize) -> Vec<f64> {
         (0..self.segments).map(|i| self.inputs.gyro_offset_deg(i, init)).collect()
     }
+}
+
+/// The vector of magnitude `norm` at angle `d_deg`.
+fn gyro_frame(norm: f64, d_deg: f64) -> [f64; 2] {
+    let (sin, cos) = d_deg.to_radians().sin_cos();
+    [norm * cos, norm * sin]
 }

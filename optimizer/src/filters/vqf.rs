@@ -101,12 +101,23 @@ impl Default for VqfParams {
     }
 }
 
+/// The coefficients (b₀, b₁, b₂; a₁, a₂) of the second-order Butterworth low-pass with time
+/// constant τ at sample period `ts` (cut-off f_c = √2 / (2π τ), bilinear transform with
+/// pre-warping), as VQF computes them (tested against the reference implementation).
+pub(super) fn butterworth(tau: f64, ts: f64) -> ([f64; 3], [f64; 2]) {
+    let fc = (std::f64::consts::SQRT_2 / (2.0 * std::f64::consts::PI)) / tau;
+    let c = (std::f64::consts::PI * fc * ts).tan();
+    let d = c * c + std::f64::consts::SQRT_2 * c + 1.0;
+    let b0 = c * c / d;
+    ([b0, 2.0 * b0, b0], [2.0 * (c * c - 1.0) / d, (1.0 - std::f64::consts::SQRT_2 * c + c * c) / d])
+}
+
 /// A second-order Butterworth low-pass of `N` channels whose cut-off is set by a time
 /// constant τ (f_c = √2 / (2π τ)), in direct form II transposed. Its first τ seconds output
 /// the running mean of the input, which then becomes the filter's steady state — so the
 /// output does not hinge on the first sample.
 #[derive(Clone, Debug)]
-struct LowPass<const N: usize> {
+pub(crate) struct LowPass<const N: usize> {
     b: [f64; 3],
     /// a₁, a₂ (a₀ = 1).
     a: [f64; 2],
@@ -118,14 +129,11 @@ struct LowPass<const N: usize> {
 }
 
 impl<const N: usize> LowPass<N> {
-    fn new(tau: f64, ts: f64) -> Self {
-        let fc = (std::f64::consts::SQRT_2 / (2.0 * std::f64::consts::PI)) / tau;
-        let c = (std::f64::consts::PI * fc * ts).tan();
-        let d = c * c + std::f64::consts::SQRT_2 * c + 1.0;
-        let b0 = c * c / d;
+    pub(super) fn new(tau: f64, ts: f64) -> Self {
+        let (b, a) = butterworth(tau, ts);
         Self {
-            b: [b0, 2.0 * b0, b0],
-            a: [2.0 * (c * c - 1.0) / d, (1.0 - std::f64::consts::SQRT_2 * c + c * c) / d],
+            b,
+            a,
             tau,
             ts,
             state: [[0.0; 2]; N],
@@ -133,7 +141,7 @@ impl<const N: usize> LowPass<N> {
         }
     }
 
-    fn step(&mut self, x: [f64; N]) -> [f64; N] {
+    pub(super) fn step(&mut self, x: [f64; N]) -> [f64; N] {
         if let Some((count, sum)) = &mut self.warmup {
             *count += 1.0;
             let mut mean = [0.0; N];

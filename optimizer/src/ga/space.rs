@@ -16,6 +16,8 @@
 //! | κ (complementary, log) | 1e-4 … 1 | from barely nudging the gyro estimate to replacing it with the accelerometer angle |
 //! | ρ₀ (soft, m/s², log) | 1e-3 … 1e2 | from a variance that grows a millionfold at ρ = 1 m/s² (a hard gate) to no ρ term (ρ is below 20 m/s² in gait) |
 //! | ω₀ (soft, deg/s, log) | 1e-1 … 1e4 | from a rate term that dominates at any motion to none (gait rates are below 600 deg/s) |
+//! | τ_lp (lp-local, s, log) | 0.1 … 30 | from a low-pass that follows one step of gait to one that averages over a dozen strides (VQF's default is 3 s); a τ_lp below the sample period acts as one period, keeping the cut-off under the Nyquist frequency |
+//! | σ²_lp (lp-local, deg², log) | 1e-4 … 1e4 | from a low-passed row trusted as a constraint to one that barely moves the estimate |
 //! | kᵢ (complementary-pi, s⁻², log) | 1e-6 … 1e2 | from a bias integrator that learns over hours to one that follows the bias within a second; the upper bound keeps the PI loop stable at any rate of 10 Hz or more (kᵢT² ≤ 1, see `filters/complementary_pi.rs`) |
 //!
 //! Tuned values within 1 % (in gene space) of a bound are checked by moving the bound out
@@ -27,8 +29,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::filters::{
-    ComplementaryPiSegment, ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, SegmentModel,
-    SoftSegmentModel,
+    ComplementaryPiSegment, ComplementarySegment, FilterKind, FilterParams, GatedSegmentModel, LpSegmentModel,
+    SegmentModel, SoftSegmentModel,
 };
 
 /// How a gene maps onto a parameter between its bounds.
@@ -140,6 +142,10 @@ pub struct Bounds {
     pub rho0: (f64, f64),
     /// ω₀ of the soft filter, deg/s.
     pub omega0: (f64, f64),
+    /// τ_lp of the lp-local filter, s.
+    pub tau_lp: (f64, f64),
+    /// σ²_lp of the lp-local filter, deg².
+    pub sigma2_lp: (f64, f64),
 }
 
 impl Default for Bounds {
@@ -157,6 +163,8 @@ impl Default for Bounds {
             ki: (1e-6, 1e2),
             rho0: (1e-3, 1e2),
             omega0: (1e-1, 1e4),
+            tau_lp: (0.1, 30.0),
+            sigma2_lp: (1e-4, 1e4),
         }
     }
 }
@@ -177,6 +185,8 @@ impl Bounds {
             ("ki", self.ki, true),
             ("rho0", self.rho0, true),
             ("omega0", self.omega0, true),
+            ("tau_lp", self.tau_lp, true),
+            ("sigma2_lp", self.sigma2_lp, true),
         ];
         for (name, (lo, hi), log) in all {
             if !(lo.is_finite() && hi.is_finite() && lo < hi) {
@@ -237,11 +247,19 @@ impl FilterSpace {
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
                 }
             }
-            FilterKind::Soft => {
+            FilterKind::Soft | FilterKind::SoftRts => {
                 for s in segments {
                     kalman_model(&mut p, s);
                     p.push(def(format!("{s}.rho0"), bounds.rho0, Scale::Log));
                     p.push(def(format!("{s}.omega0"), bounds.omega0, Scale::Log));
+                }
+            }
+            FilterKind::LpLocal | FilterKind::LpLocalRts => {
+                for s in segments {
+                    kalman_model(&mut p, s);
+                    p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
+                    p.push(def(format!("{s}.tau_lp"), bounds.tau_lp, Scale::Log));
+                    p.push(def(format!("{s}.sigma2_lp"), bounds.sigma2_lp, Scale::Log));
                 }
             }
             FilterKind::ComplementaryPi => {
@@ -301,12 +319,31 @@ impl FilterSpace {
             FilterKind::Complementary => FilterParams::Complementary {
                 segments: (0..n).map(|i| ComplementarySegment { kappa: v[2 * i], zeta: v[2 * i + 1] }).collect(),
             },
-            FilterKind::Soft => FilterParams::Soft {
-                segments: (0..n)
+            FilterKind::Soft | FilterKind::SoftRts => {
+                let segments = (0..n)
                     .map(|i| SoftSegmentModel { model: model(6 * i), rho0: v[6 * i + 4], omega0: v[6 * i + 5] })
-                    .collect(),
-                p_theta,
-            },
+                    .collect();
+                if self.kind == FilterKind::Soft {
+                    FilterParams::Soft { segments, p_theta }
+                } else {
+                    FilterParams::SoftRts { segments, p_theta }
+                }
+            }
+            FilterKind::LpLocal | FilterKind::LpLocalRts => {
+                let segments = (0..n)
+                    .map(|i| LpSegmentModel {
+                        model: model(7 * i),
+                        zeta: v[7 * i + 4],
+                        tau_lp: v[7 * i + 5],
+                        sigma2_lp: v[7 * i + 6],
+                    })
+                    .collect();
+                if self.kind == FilterKind::LpLocal {
+                    FilterParams::LpLocal { segments, p_theta }
+                } else {
+                    FilterParams::LpLocalRts { segments, p_theta }
+                }
+            }
             FilterKind::ComplementaryPi => FilterParams::ComplementaryPi {
                 segments: (0..n)
                     .map(|i| ComplementaryPiSegment { kappa: v[3 * i], ki: v[3 * i + 1], zeta: v[3 * i + 2] })
@@ -347,10 +384,16 @@ impl FilterSpace {
                     values.extend([s.kappa, s.ki, s.zeta]);
                 }
             }
-            FilterParams::Soft { segments, .. } => {
+            FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. } => {
                 for s in segments {
                     push_model(&mut values, &s.model);
                     values.extend([s.rho0, s.omega0]);
+                }
+            }
+            FilterParams::LpLocal { segments, .. } | FilterParams::LpLocalRts { segments, .. } => {
+                for s in segments {
+                    push_model(&mut values, &s.model);
+                    values.extend([s.zeta, s.tau_lp, s.sigma2_lp]);
                 }
             }
         }

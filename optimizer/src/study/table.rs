@@ -117,7 +117,17 @@ impl Table1 {
         let kalman: Vec<&str> = methods
             .iter()
             .copied()
-            .filter(|m| ["local", "matricial", "markovian", "soft", "local-rts", "matricial-rts"].contains(m))
+            .filter(|m| [
+                    "local",
+                    "matricial",
+                    "markovian",
+                    "soft",
+                    "lp-local",
+                    "local-rts",
+                    "matricial-rts",
+                    "soft-rts",
+                    "lp-local-rts",
+                ].contains(m))
             .collect();
         let peers: Vec<&str> = methods.iter().copied().filter(|m| !kalman.contains(m)).collect();
         for (title, block) in [("Kalman filters", kalman), ("Peer and baselines", peers)] {

@@ -6,7 +6,7 @@
 import { get } from "../api.js";
 import { choiceForm, h, fmt, fmtParam, label, selectField } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "soft-rts", "lp-local-rts"];
 const COLUMNS = [
   ["sigma2_g", "σ²g (deg²/s)"],
   ["sigma2_bg", "σ²bg (deg²/s³)"],

@@ -4,7 +4,7 @@
 import { del, followEvents, get, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "local-rts", "matricial-rts"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "soft-rts", "lp-local-rts"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
 
 export async function render(root, _match, ctx) {
