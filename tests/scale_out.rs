@@ -219,7 +219,8 @@ async fn three_workers_survive_a_kill_mid_run_and_one_mid_assembly_and_match_sql
     let (victim, assembling) = loop {
         let owner = psql(&database.url, assembly).unwrap();
         if let Some(i) = owner.lines().next().and_then(|o| workers.iter().position(|w| w.id == o)) {
-            let study = psql(&database.url, &format!("SELECT study_id FROM jobs WHERE lease_owner = '{}'", workers[i].id));
+            let study =
+                psql(&database.url, &format!("SELECT study_id FROM jobs WHERE lease_owner = '{}'", workers[i].id));
             break (i, study.unwrap().lines().next().unwrap_or_default().parse::<i64>().unwrap_or(0));
         }
         assert!(start.elapsed() < Duration::from_secs(120), "no assembly was claimed");
@@ -231,8 +232,14 @@ async fn three_workers_survive_a_kill_mid_run_and_one_mid_assembly_and_match_sql
 
     let done_large = wait_for(&client, &api.base, large, |s| s["state"] == "completed").await;
     let done_small = wait_for(&client, &api.base, small, |s| s["state"] == "completed").await;
-    assert!(evaluations_csv(&client, &api.base, large).await == reference_large, "the large study differs from SQLite's");
-    assert!(evaluations_csv(&client, &api.base, small).await == reference_small, "the small study differs from SQLite's");
+    assert!(
+        evaluations_csv(&client, &api.base, large).await == reference_large,
+        "the large study differs from SQLite's"
+    );
+    assert!(
+        evaluations_csv(&client, &api.base, small).await == reference_small,
+        "the small study differs from SQLite's"
+    );
     // Submitted second and much smaller, the small study did not wait for the large one.
     assert!(done_small["finished_at"].as_i64() < done_large["finished_at"].as_i64(), "{done_small} {done_large}");
 

@@ -417,14 +417,18 @@ impl JobRunner {
             }
             Computed::Stopped => match control.cause() {
                 // Given back; the study is settled as cancelled once nothing of it is in flight.
-                StopCause::UserCancel | StopCause::Shutdown => store.release(&claim, now).await.map(|()| Fenced::Written),
+                StopCause::UserCancel | StopCause::Shutdown => {
+                    store.release(&claim, now).await.map(|()| Fenced::Written)
+                }
                 // Another worker holds the unit now; Failure was recorded as Failed above.
                 StopCause::LeaseLost | StopCause::Failure | StopCause::None => Ok(Fenced::LeaseLost),
             },
         };
         match recorded {
             Ok(Fenced::Written) => {}
-            Ok(Fenced::LeaseLost) => tracing::warn!(study_id, unit = ?claim.unit, "the claim was lost; its new owner carries on"),
+            Ok(Fenced::LeaseLost) => {
+                tracing::warn!(study_id, unit = ?claim.unit, "the claim was lost; its new owner carries on")
+            }
             Err(e) => tracing::error!(study_id, error = %e, "recording the end of the work failed"),
         }
         let study = self.store.get_study(study_id).await.ok().flatten();
@@ -489,9 +493,9 @@ impl JobRunner {
             return Ok(Computed::RunDone);
         }
         let resume: Option<GaState> = match &record.ga_state {
-            Some(state) => Some(
-                serde_json::from_str(state).map_err(|e| format!("stored GA state of run {}: {e}", spec.index))?,
-            ),
+            Some(state) => {
+                Some(serde_json::from_str(state).map_err(|e| format!("stored GA state of run {}: {e}", spec.index))?)
+            }
             None => None,
         };
         let context = RunContext {
@@ -569,12 +573,9 @@ fn plan_of<'s>(study: &'s Study, record: &GaRunRecord) -> Result<&'s GaRunSpec, 
 /// Publish study `study_id`'s stored state and progress to this process's subscribers.
 pub(crate) async fn publish_study(store: &dyn Store, events: &EventHub, study_id: i64, error: Option<String>) {
     match store.get_study(study_id).await {
-        Ok(Some(s)) => events.publish(StudyEvent {
-            study_id,
-            state: s.state,
-            progress: s.progress,
-            error: error.or(s.error),
-        }),
+        Ok(Some(s)) => {
+            events.publish(StudyEvent { study_id, state: s.state, progress: s.progress, error: error.or(s.error) })
+        }
         Ok(None) => {}
         Err(e) => tracing::warn!(study_id, error = %e, "reading a study for its event failed"),
     }

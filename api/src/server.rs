@@ -11,10 +11,10 @@
 //! rebound DNS name.
 //!
 //! Shutdown (Ctrl-C, SIGTERM, or [`ServerHandle::shutdown`]): the server stops accepting
-//! connections and ends event streams; the running study's GA runs stop at the end of their
-//! generation in flight (its state saved), and its lease is *released*, so the next start
-//! picks it up at once. A process that dies instead leaves its lease to expire (the
-//! `lease` of [`JobTiming`], 30 s by default) before another worker may claim the study.
+//! connections and ends event streams; the GA runs this process has claimed stop at the end
+//! of their generation in flight (their state saved), and their claims are *released*, so
+//! any worker picks them up at once. A process that dies instead leaves its leases to expire
+//! (the `lease` of [`JobTiming`], 30 s by default) before another worker may claim its units.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -233,7 +233,12 @@ pub async fn start(config: ServerConfig) -> Result<ServerHandle, StartError> {
     // Progress of runs other processes compute (PostgreSQL); on SQLite the event stream polls.
     match state.store.watch_changes().await {
         Ok(Some(changes)) => {
-            tokio::spawn(crate::events::relay(Arc::clone(&state.store), state.events.clone(), changes, shutdown_rx.clone()));
+            tokio::spawn(crate::events::relay(
+                Arc::clone(&state.store),
+                state.events.clone(),
+                changes,
+                shutdown_rx.clone(),
+            ));
         }
         Ok(None) => {}
         Err(e) => tracing::warn!(error = %e, "no live feed of other processes' progress; event streams poll"),

@@ -218,7 +218,10 @@ async fn cancel_and_delete(backend: Backend) {
     assert!(
         matches!(store.request_cancel(id, 1_500).await.unwrap(), CancelOutcome::Requested(s) if s.cancel_requested)
     );
-    assert_eq!(store.heartbeat(&held.claim, 2_000, 10_000).await.unwrap(), Heartbeat::Renewed { cancel_requested: true });
+    assert_eq!(
+        store.heartbeat(&held.claim, 2_000, 10_000).await.unwrap(),
+        Heartbeat::Renewed { cancel_requested: true }
+    );
     assert!(store.claim_work("w2", 2_000, 10_000).await.unwrap().is_none());
     assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Running, "a run is still in flight");
     // Its worker stops and gives the run back: nothing in flight, so the study is cancelled.
@@ -279,7 +282,11 @@ async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease(
     assert_eq!(units, vec![(id, 0), (id, 1), (id, 2), (other, 0)]);
     let batch: Vec<GenerationSave> = claims
         .iter()
-        .map(|c| GenerationSave { claim: c.clone(), generation: c.unit_index() + 1, ga_state_json: format!("{{\"run\":{}}}", c.unit_index()) })
+        .map(|c| GenerationSave {
+            claim: c.clone(),
+            generation: c.unit_index() + 1,
+            ga_state_json: format!("{{\"run\":{}}}", c.unit_index()),
+        })
         .collect();
     let fenced = store.save_generations(&batch, 10_100).await.unwrap();
     assert_eq!(fenced, vec![Fenced::Written; 4]);
@@ -347,7 +354,10 @@ async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial(backend: 
     // The worker that held a run writes nothing more.
     assert_eq!(store.save_generation(&held.claim, 1, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
     assert_eq!(store.finish_run(&held.claim, "{}", 1_100).await.unwrap(), Fenced::LeaseLost);
-    assert_eq!(store.end_job(&held.claim, JobEnd::Failed { error: "x".into() }, 1_200).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(
+        store.end_job(&held.claim, JobEnd::Failed { error: "x".into() }, 1_200).await.unwrap(),
+        Fenced::LeaseLost
+    );
     assert_eq!(store.heartbeat(&held.claim, 1_200, 60_000).await.unwrap(), Heartbeat::LeaseLost);
     assert!(matches!(store.delete_trial(trial).await.unwrap(), DeleteTrialOutcome::Deleted));
 }

@@ -1,6 +1,6 @@
-//! `kftune worker`: a job runner without HTTP. It claims the studies that any `kftune serve`
-//! on the same database queued, under the same leases and fences as the server's own runner,
-//! so several workers (and servers) share one PostgreSQL database.
+//! `kftune worker`: a job runner without HTTP. It claims the GA runs and assemblies of the
+//! studies any `kftune serve` on the same database queued, under the same leases and fences
+//! as the server's own runner, so several workers (and servers) share one PostgreSQL database.
 
 use std::process::ExitCode;
 use std::time::Duration;
@@ -15,7 +15,9 @@ pub struct WorkerArgs {
     /// Database URL, as for `kftune serve` (e.g. `postgres://USER@HOST:PORT/DB`).
     #[arg(long)]
     pub database: String,
-    /// Worker threads of the GA pool (default: all cores). Results do not depend on it.
+    /// Worker threads (default: all cores): the GA pool has four per thread, and the worker
+    /// holds as many claims (GA runs or assemblies, of any studies) at once. Results do not
+    /// depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
     /// Seconds a claim lasts without a heartbeat (use the same value as the server's).

@@ -17,8 +17,8 @@ use serde_json::Value;
 use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
 use sqlx::{PgPool, Row};
 
-use super::*;
 use super::queue;
+use super::*;
 
 /// PostgreSQL storage.
 #[derive(Clone)]
@@ -586,8 +586,12 @@ impl Store for PgStore {
             return Ok(Heartbeat::LeaseLost);
         }
         let renew = match claim.unit {
-            Unit::Run(run) => sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run),
-            Unit::Assembly => sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id),
+            Unit::Run(run) => {
+                sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run)
+            }
+            Unit::Assembly => {
+                sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id)
+            }
         };
         renew.execute(&mut *tx).await?;
         let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(claim.study_id).fetch_one(&mut *tx).await?;

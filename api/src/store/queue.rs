@@ -118,7 +118,8 @@ pub(crate) const SET_CANCELLED: &str =
     "UPDATE studies SET state = 'cancelled', updated_at = $1, finished_at = $1 WHERE id = $2";
 
 /// `$1` now, `$2` study.
-pub(crate) const SET_QUEUED: &str = "UPDATE studies SET state = 'queued', updated_at = $1 WHERE id = $2 AND state = 'running'";
+pub(crate) const SET_QUEUED: &str =
+    "UPDATE studies SET state = 'queued', updated_at = $1 WHERE id = $2 AND state = 'running'";
 
 /// `$1` result, `$2` now, `$3` study.
 pub(crate) const SET_COMPLETED: &str =

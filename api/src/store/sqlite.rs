@@ -16,8 +16,8 @@ use serde_json::Value;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{Row, SqlitePool};
 
-use super::*;
 use super::queue;
+use super::*;
 
 /// SQLite storage.
 #[derive(Clone)]
@@ -559,8 +559,12 @@ impl Store for SqliteStore {
             return Ok(Heartbeat::LeaseLost);
         }
         let renew = match claim.unit {
-            Unit::Run(run) => sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run),
-            Unit::Assembly => sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id),
+            Unit::Run(run) => {
+                sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run)
+            }
+            Unit::Assembly => {
+                sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id)
+            }
         };
         renew.execute(&mut *tx).await?;
         let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(claim.study_id).fetch_one(&mut *tx).await?;
