@@ -7,6 +7,7 @@
 //!   the accelerometer enters only low-passed in the gyro frame;
 //! * `lp-local` with τ_lp pinned at VQF's 3 s: both rows, the low-pass not tuned;
 //! * `lp-local`: both rows, everything tuned;
+//! * `lp-local` with p_θ tuned too (`--tune-p-theta`): how much the cold start's prior costs;
 //!
 //! and print the mean validation RMSE over segments, windows and calibrations beside the
 //! untuned `vqf` baseline and its ratio to vqf's.
@@ -23,20 +24,32 @@ fn main() {
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk")
     });
     let trial = import_dir(&dir, &ImportOptions::default()).expect("the trial imports");
-    let variants: [(&str, FilterKind, Bounds); 4] = [
-        ("local (hard gate only)", FilterKind::Local, Bounds::default()),
-        ("lp-local, low-passed row only", FilterKind::LpLocal, Bounds { zeta: (1e-9, 2e-9), ..Bounds::default() }),
-        ("lp-local, τ_lp = 3 s (VQF's)", FilterKind::LpLocal, Bounds { tau_lp: (3.0, 3.0 + 1e-9), ..Bounds::default() }),
-        ("lp-local, all tuned", FilterKind::LpLocal, Bounds::default()),
+    let variants: [(&str, FilterKind, Bounds, bool); 5] = [
+        ("local (hard gate only)", FilterKind::Local, Bounds::default(), false),
+        (
+            "lp-local, low-passed row only",
+            FilterKind::LpLocal,
+            Bounds { zeta: (1e-9, 2e-9), ..Bounds::default() },
+            false,
+        ),
+        (
+            "lp-local, τ_lp = 3 s (VQF's)",
+            FilterKind::LpLocal,
+            Bounds { tau_lp: (3.0, 3.0 + 1e-9), ..Bounds::default() },
+            false,
+        ),
+        ("lp-local, all tuned", FilterKind::LpLocal, Bounds::default(), false),
+        ("lp-local, all tuned, p_θ too", FilterKind::LpLocal, Bounds::default(), true),
     ];
     println!("{}: mean validation RMSE (deg) over segments, validations and calibrations; ratio to vqf", dir.display());
     println!("{:<32} {:>8} {:>7} {:>8} {:>7}", "variant", "cold", "÷ vqf", "warm", "÷ vqf");
     let mut rows = Vec::new();
     let mut vqf = [0.0; 2];
-    for (name, kind, bounds) in variants {
+    for (name, kind, bounds, tune_p_theta) in variants {
         let mut row = [0.0; 2];
         for (slot, init) in [Initialisation::Cold, Initialisation::Warm].into_iter().enumerate() {
-            let config = StudyConfig { filters: vec![kind], initialisation: init, bounds, ..StudyConfig::default() };
+            let config =
+                StudyConfig { filters: vec![kind], initialisation: init, bounds, tune_p_theta, ..StudyConfig::default() };
             let study = Study::new(vec![trial.clone()], config).expect("a valid study");
             let result = study.run_all(&|_| {}, &optimizer::ga::Cancellation::new()).expect("not cancelled");
             let mean_of = |method: &str| {
