@@ -20,9 +20,10 @@ use optimizer::study::{Initialisation, Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
 fn main() {
-    let dir = std::env::args().nth(1).map(std::path::PathBuf::from).unwrap_or_else(|| {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk")
-    });
+    let dir = std::env::args()
+        .nth(1)
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk"));
     let trial = import_dir(&dir, &ImportOptions::default()).expect("the trial imports");
     let variants: [(&str, FilterKind, Bounds, bool); 5] = [
         ("local (hard gate only)", FilterKind::Local, Bounds::default(), false),
@@ -48,8 +49,13 @@ fn main() {
     for (name, kind, bounds, tune_p_theta) in variants {
         let mut row = [0.0; 2];
         for (slot, init) in [Initialisation::Cold, Initialisation::Warm].into_iter().enumerate() {
-            let config =
-                StudyConfig { filters: vec![kind], initialisation: init, bounds, tune_p_theta, ..StudyConfig::default() };
+            let config = StudyConfig {
+                filters: vec![kind],
+                initialisation: init,
+                bounds,
+                tune_p_theta,
+                ..StudyConfig::default()
+            };
             let study = Study::new(vec![trial.clone()], config).expect("a valid study");
             let result = study.run_all(&|_| {}, &optimizer::ga::Cancellation::new()).expect("not cancelled");
             let mean_of = |method: &str| {

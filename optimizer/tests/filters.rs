@@ -10,8 +10,8 @@ use nalgebra::{DMatrix, DVector};
 use optimizer::filters::dense::{self, DenseKalman};
 use optimizer::filters::{
     Baseline, ComplementaryPiSegment, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel,
-    Isa, LpSegmentModel, PreparedInputs, Run, SegmentModel, SoftSegmentModel, Unreliable, evaluate, evaluate_baseline, evaluate_many,
-    evaluate_many_with, trace,
+    Isa, LpSegmentModel, PreparedInputs, Run, SegmentModel, SoftSegmentModel, Unreliable, evaluate, evaluate_baseline,
+    evaluate_many, evaluate_many_with, trace,
 };
 use optimizer::inputs::FilterInputs;
 use optimizer::numeric::SeededRng;
@@ -440,7 +440,8 @@ fn kappa_only_filter_is_the_pi_kernel_at_zero_integral_gain_bit_for_bit() {
             .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(&mut rng, 0.01, 3.0) })
             .collect();
         let run = Run { init: 40, score_start: 90, end: 900 };
-        let got = evaluate(&data, &FilterParams::Complementary { segments: segs.clone() }, &Conventions::default(), run);
+        let got =
+            evaluate(&data, &FilterParams::Complementary { segments: segs.clone() }, &Conventions::default(), run);
         let c = data.gyro_offsets(run.init);
         for (i, s) in segs.iter().enumerate() {
             let (mut delta, mut sq, mut abs) = (0.0f64, 0.0f64, 0.0f64);
@@ -703,7 +704,13 @@ fn metrics_of_a_trace_agree_with_its_estimates() {
 }
 
 /// θ̂ of the dense `soft` filter (or its RTS smoother), segment by segment.
-fn dense_soft(inputs: &FilterInputs, params: &FilterParams, conv: &Conventions, init: usize, end: usize) -> Vec<Vec<f64>> {
+fn dense_soft(
+    inputs: &FilterInputs,
+    params: &FilterParams,
+    conv: &Conventions,
+    init: usize,
+    end: usize,
+) -> Vec<Vec<f64>> {
     let (FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. }) = params else {
         unreachable!("soft parameters")
     };

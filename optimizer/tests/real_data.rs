@@ -15,8 +15,8 @@ mod common;
 
 use common::real::{self, BroadTrial, GaitmapFoot, GaitmapWalk, Loaded, Side, Stride};
 use optimizer::filters::{
-    Baseline, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, PreparedInputs, Run,
-    SegmentImu6, SegmentModel, evaluate, evaluate_baseline,
+    Baseline, ComplementarySegment, Conventions, FilterKind, FilterParams, GatedSegmentModel, LpSegmentModel,
+    PreparedInputs, Run, SegmentImu6, SegmentModel, evaluate, evaluate_baseline,
 };
 use optimizer::ga::space::Bounds;
 use optimizer::ga::{Cancellation, FilterProblem, FilterSpace, GaConfig, GeneticAlgorithm, NoObserver};
@@ -241,6 +241,26 @@ fn tune_local(data: &PreparedInputs, run: Run, start: &LocalModel, seed: u64) ->
         FilterParams::Local { segments, .. } => LocalModel { local: segments[0], dt: start.dt },
         other => unreachable!("a Local space decodes to Local parameters, got {other:?}"),
     }
+}
+
+/// The `lp-local` filter GA-tuned like [`tune_local`], started from the Local model with
+/// VQF's τ_lp = 3 s and σ²_lp = 1 deg².
+fn tune_lp_local(data: &PreparedInputs, run: Run, start: &LocalModel, seed: u64) -> FilterParams {
+    let space = FilterSpace::new(FilterKind::LpLocal, &["segment".to_string()], &[], &Bounds::default(), false);
+    let problem = FilterProblem { data, space: &space, conventions: Conventions::default(), run };
+    let ga = GeneticAlgorithm::new(GaConfig { population: 32, generations: 30, ..GaConfig::default() });
+    let seed_params = FilterParams::LpLocal {
+        segments: vec![LpSegmentModel {
+            model: start.local.model,
+            zeta: start.local.zeta,
+            tau_lp: 3.0,
+            sigma2_lp: 1.0,
+        }],
+        p_theta: None,
+    };
+    let state = ga.init(&problem, SeededRng::new(seed, 0), &[space.genes(&seed_params)]);
+    let outcome = ga.run(&problem, state, &mut NoObserver, &Cancellation::new());
+    space.params(&outcome.state.best_genes)
 }
 
 /// A value with three significant digits, in scientific notation when very small or large.
@@ -665,6 +685,7 @@ fn gaitmap_parameter_sensitivity_and_ga_validation() {
     let left = feet.iter().find(|f| f.side == Side::Left).unwrap();
     let train = FootSetup::bout_run(&left.bouts[0]);
     let tuned = tune_local(&left.data, train, &base, 7);
+    let lp = tune_lp_local(&left.data, train, &base, 7);
     println!("  GA-tuned on left bout 1: {}", describe(&tuned.local));
     let train_physical = Comparison::measure(&left.data, &base, train);
     let train_tuned = Comparison::measure(&left.data, &tuned, train);
@@ -688,6 +709,13 @@ fn gaitmap_parameter_sensitivity_and_ga_validation() {
                 tuned.vqf
             );
             tuned.assert_local_beats_baselines(&format!("tuned, {} bout {}", foot.side.name(), b + 1));
+            let lp_rmse = evaluate(&foot.data, &lp, &Conventions::default(), run).mean_rmse_deg;
+            println!(
+                "      lp-local tuned: {lp_rmse:.2} (÷ vqf {:.2}; Local tuned ÷ vqf {:.2})",
+                lp_rmse / tuned.vqf,
+                tuned.local / tuned.vqf
+            );
+            assert!(lp_rmse < tuned.gyro_only && lp_rmse < tuned.accel_only, "lp-local beats the raw angles");
         }
     }
 }
@@ -991,6 +1019,7 @@ fn broad_parameter_sensitivity_and_ga_validation() {
     let mid = (b.movement.start + b.planar_end) / 2;
     let (train, validation) = (Run::cold(b.movement.start, mid), Run::cold(mid, b.planar_end));
     let tuned = tune_local(&b.data, train, &base, 11);
+    let lp = tune_lp_local(&b.data, train, &base, 11);
     println!("  GA-tuned on the first half: {}", describe(&tuned.local));
     for (name, r) in [("training half", train), ("validation half", validation)] {
         let (physical, tuned) = (Comparison::measure(&b.data, &base, r), Comparison::measure(&b.data, &tuned, r));
@@ -999,6 +1028,13 @@ fn broad_parameter_sensitivity_and_ga_validation() {
             physical.local, tuned.local, tuned.gyro_only, tuned.accel_only, tuned.vqf
         );
         tuned.assert_local_beats_baselines(&format!("tuned, {name}"));
+        let lp_rmse = evaluate(&b.data, &lp, &Conventions::default(), r).mean_rmse_deg;
+        println!(
+            "      lp-local tuned: {lp_rmse:.2} (÷ vqf {:.2}; Local tuned ÷ vqf {:.2})",
+            lp_rmse / tuned.vqf,
+            tuned.local / tuned.vqf
+        );
+        assert!(lp_rmse < tuned.gyro_only && lp_rmse < tuned.accel_only, "lp-local beats the raw angles");
     }
 }
 

@@ -226,9 +226,15 @@ enum BatchLanes<const L: usize> {
     /// Both complementary filters (κ-only: kᵢ = 0).
     Complementary(complementary_pi::ComplementaryPiLanes<L>),
     /// `soft`, filtered or RTS-smoothed.
-    Soft { smooth: bool, lanes: soft::SoftLanes<L> },
+    Soft {
+        smooth: bool,
+        lanes: soft::SoftLanes<L>,
+    },
     /// `lp-local`, filtered or RTS-smoothed.
-    Lp { smooth: bool, lanes: lp_local::LpLanes<L> },
+    Lp {
+        smooth: bool,
+        lanes: lp_local::LpLanes<L>,
+    },
 }
 
 fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
@@ -284,11 +290,7 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
             BatchLanes::Gated {
                 joint: matches!(kind, FilterKind::Matricial | FilterKind::MatricialRts),
                 smooth: matches!(kind, FilterKind::LocalRts | FilterKind::MatricialRts),
-                lanes: GatedLanes {
-                    segments: two_state(),
-                    p_theta,
-                    p_b,
-                },
+                lanes: GatedLanes { segments: two_state(), p_theta, p_b },
             }
         }
         FilterKind::Markovian => {
@@ -392,12 +394,16 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
         BatchLanes::Gated { joint: true, smooth: false, lanes } => {
             kernels::gated::<L, true>(data, lanes, conv.unreliable, run, trace)
         }
-        BatchLanes::Gated { joint: false, smooth: true, lanes } => rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
-            kernels::gated_forward::<L, false, _>(data, lanes, conv.unreliable, run, c, rec)
-        }),
-        BatchLanes::Gated { joint: true, smooth: true, lanes } => rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
-            kernels::gated_forward::<L, true, _>(data, lanes, conv.unreliable, run, c, rec)
-        }),
+        BatchLanes::Gated { joint: false, smooth: true, lanes } => {
+            rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
+                kernels::gated_forward::<L, false, _>(data, lanes, conv.unreliable, run, c, rec)
+            })
+        }
+        BatchLanes::Gated { joint: true, smooth: true, lanes } => {
+            rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
+                kernels::gated_forward::<L, true, _>(data, lanes, conv.unreliable, run, c, rec)
+            })
+        }
         BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
         BatchLanes::Complementary(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
         BatchLanes::Soft { smooth: false, lanes } => soft::soft::<L>(data, lanes, run, trace),
@@ -405,9 +411,9 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
             rts::smoothed(data, &lanes.segments, run, trace, |c, rec| soft::soft_forward(data, lanes, run, c, rec))
         }
         BatchLanes::Lp { smooth: false, lanes } => lp_local::lp_local::<L>(data, lanes, run, trace),
-        BatchLanes::Lp { smooth: true, lanes } => rts::smoothed(data, &lanes.segments, run, trace, |c, rec| {
-            lp_local::lp_forward(data, lanes, run, c, rec)
-        }),
+        BatchLanes::Lp { smooth: true, lanes } => {
+            rts::smoothed(data, &lanes.segments, run, trace, |c, rec| lp_local::lp_forward(data, lanes, run, c, rec))
+        }
     }
 }
 

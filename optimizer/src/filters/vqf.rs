@@ -131,14 +131,7 @@ pub(crate) struct LowPass<const N: usize> {
 impl<const N: usize> LowPass<N> {
     pub(super) fn new(tau: f64, ts: f64) -> Self {
         let (b, a) = butterworth(tau, ts);
-        Self {
-            b,
-            a,
-            tau,
-            ts,
-            state: [[0.0; 2]; N],
-            warmup: Some((0.0, [0.0; N])),
-        }
+        Self { b, a, tau, ts, state: [[0.0; 2]; N], warmup: Some((0.0, [0.0; N])) }
     }
 
     pub(super) fn step(&mut self, x: [f64; N]) -> [f64; N] {

@@ -117,7 +117,8 @@ impl Table1 {
         let kalman: Vec<&str> = methods
             .iter()
             .copied()
-            .filter(|m| [
+            .filter(|m| {
+                [
                     "local",
                     "matricial",
                     "markovian",
@@ -127,7 +128,9 @@ impl Table1 {
                     "matricial-rts",
                     "soft-rts",
                     "lp-local-rts",
-                ].contains(m))
+                ]
+                .contains(m)
+            })
             .collect();
         let peers: Vec<&str> = methods.iter().copied().filter(|m| !kalman.contains(m)).collect();
         for (title, block) in [("Kalman filters", kalman), ("Peer and baselines", peers)] {
