@@ -153,22 +153,169 @@ fn true_scale(model: &ImuCalibration, axis: usize, w: f64) -> f64 {
     model.gyroscope.rate_correction.apply(axis, w) / w
 }
 
-/// How far the complex protocol's table (linear between its rates) departs from the true
-/// scale at `w`, before its fit residual.
-fn complex_interpolation_error(sim: &SimulatedTrial, model: &ImuCalibration, axis: usize, w: f64) -> f64 {
-    let rates = sim.config.complex.velocity_table.as_ref().expect("complex protocol has a table").rates_deg_s.clone();
+/// How far a fitted scale table (linear between its rates) departs from the true scale at
+/// `w`, before its fit error: the true scale's curvature between the turntable's stages.
+fn table_interpolation_error(cal_imu: &ImuCalibration, model: &ImuCalibration, axis: usize, w: f64) -> f64 {
+    let RateCorrection::Table { rates_deg_s, valid_range_deg_s, .. } = &cal_imu.gyroscope.rate_correction else {
+        return 0.0;
+    };
+    let rates = rates_deg_s.clone();
     let scales: [Vec<f64>; 3] = std::array::from_fn(|a| rates.iter().map(|&r| true_scale(model, a, r)).collect());
-    let table = RateCorrection::Table { rates_deg_s: rates, scales, valid_range_deg_s: 500.0 };
+    let table = RateCorrection::Table { rates_deg_s: rates, scales, valid_range_deg_s: *valid_range_deg_s };
     let w = if w.abs() < 1e-3 { 1e-3 } else { w };
     (table.apply(axis, w) / w - true_scale(model, axis, w)).abs()
 }
 
+/// Standard errors count as this many: a practical hard bound for white-noise errors.
+const SE_BOUND: f64 = 5.0;
+
+/// The fit's model of error of one fitted IMU's gyroscope axis: bounds on each parameter's
+/// error, from the file's standard errors (the session's white noise, [`SE_BOUND`] of them)
+/// and the equipment errors its plan states — the hand-turned wheel's stop error h on a
+/// stated angle θ scales the gyroscope gain by at most h/(θ − h); the turntable's rate
+/// accuracy scales gain and table by at most that fraction. Temperature coefficients are
+/// secants between the heat chamber's extreme plateaus, each off by the same fraction.
+#[derive(Debug)]
+struct GyroErrorModel {
+    /// deg/s at T₀, and its temperature coefficient (deg/s per °C).
+    offset: f64,
+    offset_tc: f64,
+    /// Relative scale error (constant part), and its temperature coefficient (per °C).
+    scale: f64,
+    scale_tc: f64,
+    /// Relative error of the coupling from each other axis.
+    misalignment: f64,
+    /// g-sensitivity error, deg/s per m/s² of each accelerometer axis.
+    g_sensitivity: f64,
+    /// Relative error of the velocity table at its rates (0 without a table).
+    table: f64,
+}
+
+fn gyro_error_model(sim: &SimulatedTrial, cal: &CalibrationFile, seg: &str, ax: usize) -> GyroErrorModel {
+    let plan = if cal.protocol == "simplified" { &sim.config.simplified } else { &sim.config.complex };
+    let se = |path: String| cal.provenance.standard_errors.get(&format!("imus.{seg}.{path}")).copied().unwrap_or(0.0);
+    let equipment = |spec: &optimizer::simulate::sessions::SessionSpec| match spec.protocol {
+        optimizer::calibration::Protocol::Turntable => spec.stage_rate_accuracy,
+        _ => {
+            let (h, theta) = (spec.hand_turn_error_deg, spec.rotation_angle_deg.abs());
+            h / (theta - h)
+        }
+    };
+    let (main, temperature) = (equipment(&plan.main), equipment(&plan.temperature));
+    let t = &plan.temperature.temperatures_c;
+    let span = t.iter().fold(f64::MIN, |a, &x| a.max(x)) - t.iter().fold(f64::MAX, |a, &x| a.min(x));
+    let g = &cal.imus[seg].gyroscope;
+    let m = g.gain[ax][ax].abs();
+    let table = match &g.rate_correction {
+        RateCorrection::Table { scales, .. } => {
+            main + SE_BOUND
+                * (0..scales[ax].len())
+                    .map(|k| se(format!("gyroscope.rate_correction.scales[{ax}][{k}]")))
+                    .fold(0.0, f64::max)
+        }
+        _ => 0.0,
+    };
+    GyroErrorModel {
+        offset: SE_BOUND * se(format!("gyroscope.bias[{ax}]")) * m,
+        offset_tc: SE_BOUND * se(format!("gyroscope.bias_per_degc[{ax}]")) * m,
+        scale: main + SE_BOUND * se(format!("gyroscope.gain[{ax}][{ax}]")) / m,
+        scale_tc: 2.0 * temperature / span + SE_BOUND * se(format!("gyroscope.gain_per_degc[{ax}][{ax}]")) / m,
+        misalignment: (0..3)
+            .filter(|&j| j != ax)
+            .map(|j| (SE_BOUND * se(format!("gyroscope.gain[{ax}][{j}]")) + main * g.gain[ax][j].abs()) / g.gain[j][j].abs())
+            .fold(0.0, f64::max),
+        g_sensitivity: (0..3)
+            .map(|j| SE_BOUND * se(format!("gyroscope.g_sensitivity[{ax}][{j}]")) * m)
+            .fold(0.0, f64::max),
+        table,
+    }
+}
+
 #[test]
-fn complex_calibrations_stay_within_the_error_their_residuals_allow_and_simplified_ones_do_not() {
+fn every_trial_calibration_was_fitted_from_sessions_and_states_its_errors() {
+    let sim = bundled();
+    for (i, (path, cal)) in sim.calibrations.iter().enumerate() {
+        let want = if i < 2 { ("simplified", "ferraris") } else { ("complex", "turntable") };
+        assert_eq!(cal.protocol, want.0, "{path}");
+        assert!(cal.check().is_empty(), "{path}: {:?}", cal.check());
+        let p = &cal.provenance;
+        assert!(p.method.contains(if i < 2 { "hand-turned" } else { "turntable" }), "{path}: {}", p.method);
+        for seg in SEGMENTS {
+            let model = &cal.imus[seg];
+            // Each IMU's fit names its residuals and a standard error for every fitted part.
+            assert!(p.residuals.keys().any(|k| k.starts_with(&format!("{seg}.static."))), "{path} {seg}");
+            for part in ["gyroscope.gain[0][0]", "gyroscope.bias[2]", "accelerometer.bias[1]", "gyroscope.bias_per_degc[0]"]
+            {
+                assert!(p.standard_errors.contains_key(&format!("imus.{seg}.{part}")), "{path} {seg} {part}");
+            }
+            // Two sessions per IMU, recorded for this calibration.
+            let dirs: Vec<&str> = sim
+                .calibration_sessions
+                .iter()
+                .filter(|(c, d, ..)| path.contains(c.as_str()) && d.starts_with(seg))
+                .map(|(_, d, ..)| d.as_str())
+                .collect();
+            assert_eq!(dirs, [format!("{seg}-{}", want.1), format!("{seg}-temperature")], "{path}");
+            // Only the complex protocol has a velocity term; both have temperature terms.
+            assert_eq!(matches!(model.gyroscope.rate_correction, RateCorrection::Table { .. }), i >= 2, "{path}");
+            assert!(model.gyroscope.bias_per_degc.iter().all(|b| *b != 0.0), "{path} {seg}");
+        }
+    }
+}
+
+#[test]
+fn each_fitted_calibration_is_within_its_model_of_error_of_the_true_sensors() {
+    // Per IMU and sagittal gyroscope axis, the realised errors against the true sensor at
+    // 25 °C: offset at rest (gravity along the segment's long axis) and scale at ±150 deg/s.
+    // The offset must be within the fit's model of error for both protocols; the scale only
+    // for the complex one — the simplified fit has no velocity term, so its scale at 150 deg/s
+    // is also off by the true scale's change between the wheel's rates and 150 deg/s.
+    let sim = bundled();
+    let exact = sim.exact_calibration();
+    println!("{:>5} {:>8} {:>10} {:>10} {:>12} {:>12}", "cal", "segment", "scale_%", "bound_%", "offset_dps", "bound_dps");
+    for (path, cal) in &sim.calibrations {
+        for (seg, name) in SEGMENTS.iter().enumerate() {
+            let ts = &sim.true_sensors[seg];
+            let ax = ts.mounting.sagittal_mapping().gyro_axis.axis;
+            let up = ts.mounting.sagittal_mapping().accel_cos_axis.axis;
+            let b = gyro_error_model(sim, cal, name, ax);
+            let imu = &cal.imus[*name];
+            let gyro = |acc: [f64; 3], w: [f64; 3]| {
+                let (ua, ug) = counts_for(&exact, &ts.model, acc, w, 25.0);
+                convert_segment(cal, imu, &ua.map(|x| vec![x]), &ug.map(|x| vec![x]), Some(&[25.0])).gyr[ax][0]
+            };
+            let mut g = [0.0; 3];
+            g[up] = GRAVITY;
+            let offset = gyro(g, [0.0; 3]);
+            let offset_bound = b.offset + b.g_sensitivity * GRAVITY;
+            let scale: f64 = [150.0, -150.0]
+                .iter()
+                .map(|&r| {
+                    let mut w = [0.0; 3];
+                    w[ax] = r;
+                    (gyro(g, w) - offset) / r - 1.0
+                })
+                .sum::<f64>()
+                / 2.0;
+            let scale_bound = b.scale + b.table + table_interpolation_error(imu, &ts.model, ax, 150.0) + b.misalignment;
+            println!(
+                "{:>5} {name:>8} {:>+10.3} {:>10.3} {offset:>+12.4} {offset_bound:>12.4}",
+                &path[13..17],
+                100.0 * scale,
+                100.0 * scale_bound
+            );
+            assert!(offset.abs() <= offset_bound, "{path} {name}: offset {offset} > {offset_bound}");
+            if cal.protocol == "complex" {
+                assert!(scale.abs() <= scale_bound, "{path} {name}: scale error {scale} > {scale_bound}");
+            }
+        }
+    }
+}
+
+#[test]
+fn complex_calibrations_stay_within_the_error_their_fits_allow_and_simplified_ones_do_not() {
     let sim = bundled();
     let cfg = &sim.config;
-    let c = &cfg.complex;
-    let spec = &cfg.sensor;
     let dt = 1.0 / cfg.imu_rate_hz;
     // The paper's 15 s validation-length window, starting after the 10 s trim.
     let range = 500..1250;
@@ -185,71 +332,84 @@ fn complex_calibrations_stay_within_the_error_their_residuals_allow_and_simplifi
         let rms_exact = rms(gyro_angle_error(sim, seg, &rate_exact, range.clone()).into_iter());
         let temps = &sim.outputs[seg].temperature_c[range.clone()];
         let dt_max = temps.iter().map(|t| (t - model.reference_temperature).abs()).fold(0.0, f64::max);
-        // Bound on the angle error ∫(ω_complex − ω_exact) from the complex protocol's
-        // configured error magnitudes. Terms with a constant coefficient act on the net change
-        // of what they multiply (a scale error c gives c·∫ω, not c·∫|ω|); terms that vary with
-        // rate or temperature act on ∫|ω|:
-        // * offset and its temperature term, and the accelerometer offset seen through G: × t;
-        // * constant scale error and the mean temperature part of the scale: × |∫ω|;
-        // * the scale's temperature change within the window, the table residual and the
-        //   table's interpolation error: × ∫|ω|;
-        // * misalignment into the out-of-plane axes: × |∫ω_other|;
-        // * g-sensitivity error (and the accelerometer's scale error seen through G): × |∫a|.
-        let g_dps_per_m_s2 = spec.gyro_g_sensitivity_deg_s_per_g / optimizer::STANDARD_GRAVITY;
         let dt_range = temps.iter().fold(f64::MIN, |a, &t| a.max(t)) - temps.iter().fold(f64::MAX, |a, &t| a.min(t));
-        let offset = c.gyro_bias_deg_s.1
-            + c.gyro_bias_tc_relative * spec.gyro_offset_tc_deg_s_per_c * dt_max
-            + g_dps_per_m_s2 * 3.0 * c.accel_bias_mg * 1e-3 * optimizer::STANDARD_GRAVITY;
-        let scale_tc = c.gyro_scale_tc_relative * spec.gyro_sensitivity_tc_per_c;
-        let constant_scale = c.gyro_scale.1 + scale_tc * dt_max;
-        let residual = c.velocity_table.as_ref().unwrap().scale_residual;
-        let g_rel = c.gyro_g_sensitivity_relative.unwrap() + c.accel_scale + 2.0 * c.accel_misalignment;
         let ax = map.gyro_axis.axis;
         let series = |f: &dyn Fn(usize) -> f64| integrate_trapezoidal(&range.clone().map(f).collect::<Vec<_>>(), dt);
         let net_w = series(&|k| pe.gyr[ax][k]);
-        let abs_w = series(&|k| {
-            let w = pe.gyr[ax][k];
-            (scale_tc * dt_range + residual + complex_interpolation_error(sim, model, ax, w)) * w.abs()
-        });
         let net_other: Vec<Vec<f64>> = (0..3).filter(|&a| a != ax).map(|a| series(&|k| pe.gyr[a][k])).collect();
         let net_acc: Vec<Vec<f64>> = (0..3).map(|a| series(&|k| pe.acc[a][k])).collect();
-        let bound_angle = (0..range.len()).map(|j| {
-            let t = j as f64 * dt;
-            // 2% for the sensitivity tolerance the gain carries into every term.
-            1.02 * (offset * t
-                + constant_scale * net_w[j].abs()
-                + abs_w[j]
-                + c.gyro_misalignment * net_other.iter().map(|o| o[j].abs()).sum::<f64>()
-                + g_rel * g_dps_per_m_s2 * net_acc.iter().map(|a| a[j].abs()).sum::<f64>())
-        });
-        // ‖e_complex‖ ≤ ‖e_exact‖ + ‖∫(ω_complex − ω_exact)‖ (both integrate the same counts).
-        let complex_bound = rms_exact + rms(bound_angle);
         let mut line = format!("{name:>8} {rms_exact:>8.3}");
-        let mut simplified = Vec::new();
+        let mut bounds = Vec::new();
         for cal_name in ["cal1", "cal2", "cal3", "cal4"] {
             let cal = sim.calibration(cal_name).unwrap();
             let rate = sagittal_rate(sim, seg, &convert(cal, sim, seg));
             let e = rms(gyro_angle_error(sim, seg, &rate, range.clone()).into_iter());
             line += &format!(" {e:>8.3}");
-            if cal.protocol == "complex" {
-                assert!(e <= complex_bound, "{name} {cal_name}: {e:.3}° exceeds the bound {complex_bound:.3}°");
-            } else {
-                simplified.push(e);
+            if cal.protocol != "complex" {
+                simplified_errors.push(e);
+                continue;
             }
+            // Bound on the angle error ∫(ω_complex − ω_exact) from the fit's model of error.
+            // Terms with a constant coefficient act on the net change of what they multiply (a
+            // scale error c gives c·∫ω, not c·∫|ω|); terms that vary with rate or temperature
+            // act on ∫|ω|:
+            // * offset and its temperature term: × t;
+            // * constant scale error and the mean temperature part of the scale: × |∫ω|;
+            // * the scale's temperature change within the window, the table's error and its
+            //   interpolation between the stage rates: × ∫|ω|;
+            // * misalignment into the out-of-plane axes: × |∫ω_other|;
+            // * g-sensitivity error: × |∫a|.
+            let imu = &cal.imus[name];
+            let b = gyro_error_model(sim, cal, name, ax);
+            let offset = b.offset + b.offset_tc * dt_max;
+            let constant_scale = b.scale + b.scale_tc * dt_max;
+            let abs_w = series(&|k| {
+                let w = pe.gyr[ax][k];
+                (b.scale_tc * dt_range + b.table + table_interpolation_error(imu, model, ax, w)) * w.abs()
+            });
+            let bound_angle = (0..range.len()).map(|j| {
+                let t = j as f64 * dt;
+                // 2% for the sensitivity tolerance the gain carries into every term.
+                1.02 * (offset * t
+                    + constant_scale * net_w[j].abs()
+                    + abs_w[j]
+                    + b.misalignment * net_other.iter().map(|o| o[j].abs()).sum::<f64>()
+                    + b.g_sensitivity * net_acc.iter().map(|a| a[j].abs()).sum::<f64>())
+            });
+            // ‖e_complex‖ ≤ ‖e_exact‖ + ‖∫(ω_complex − ω_exact)‖ (both integrate the same counts).
+            let bound = rms_exact + rms(bound_angle);
+            assert!(e <= bound, "{name} {cal_name}: {e:.3}° exceeds the bound {bound:.3}°");
+            bounds.push(bound);
         }
-        println!("{line}   (complex bound {complex_bound:.3})");
-        simplified_errors.extend(simplified);
-        complex_bounds.push(complex_bound);
+        println!("{line}   (complex bounds {:.3}, {:.3})", bounds[0], bounds[1]);
+        complex_bounds.extend(bounds);
     }
-    // The simplified calibrations leave errors beyond anything the complex residuals allow.
-    // Per segment that need not hold in every repetition (offset, g-sensitivity, scale and
-    // temperature errors have random signs and may nearly cancel on one segment), so the
-    // claim is on the mean over segments and repetitions; the rate-driven part is checked
-    // segment by segment in `simplified_calibrations_drift_over_strides_…`.
+    // The simplified calibrations leave errors beyond anything the complex fits allow. Per
+    // segment that need not hold in every repetition (offset, scale and temperature errors
+    // have random signs and may nearly cancel on one segment), so the claim is on the mean
+    // over segments and repetitions; the rate-driven part is checked segment by segment in
+    // `simplified_calibrations_drift_over_strides_…`.
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (s_mean, c_mean) = (mean(&simplified_errors), mean(&complex_bounds));
     println!("mean simplified {s_mean:.3}°, mean complex bound {c_mean:.3}°");
     assert!(s_mean > c_mean, "simplified mean {s_mean:.3}° within the complex bound {c_mean:.3}°");
+}
+
+/// The scale a fit without a velocity term absorbs from the true sensor: the rate-weighted
+/// mean of the true scale over the hand-turned rotation's rate profile
+/// θ̇(t) = (2θ/T) sin²(πt/T) (the recorder's), ∫ω dt / ∫ω/s(ω) dt.
+fn absorbed_scale(model: &ImuCalibration, axis: usize, spec: &optimizer::simulate::sessions::SessionSpec) -> f64 {
+    let n = (spec.rotation_s * spec.sample_rate_hz).round() as usize;
+    let peak = 2.0 * spec.rotation_angle_deg / spec.rotation_s;
+    let (mut num, mut den) = (0.0, 0.0);
+    for k in 0..n {
+        let w = peak * (std::f64::consts::PI * k as f64 / n as f64).sin().powi(2);
+        if w.abs() > 1e-9 {
+            num += w;
+            den += w / true_scale(model, axis, w);
+        }
+    }
+    num / den
 }
 
 #[test]
@@ -260,7 +420,8 @@ fn simplified_calibrations_drift_over_strides_with_the_rate_and_complex_ones_do_
     // from one right heel strike to another, whole strides apart, a constant scale error
     // contributes only scale × the small stride-to-stride change of angle, while the velocity
     // dependence of the true scale, s(ω) = 1 + k₁ω/500 + k₂(ω/500)², leaves a drift of about
-    // k₁/500·∫ω² dt that no constant scale can absorb.
+    // k₁/500·∫ω² dt that no constant scale can absorb. The bounds come from each fit's model
+    // of error (standard errors and equipment errors, `gyro_error_model`).
     let sim = bundled();
     let cfg = &sim.config;
     let spec = &cfg.sensor;
@@ -307,54 +468,48 @@ fn simplified_calibrations_drift_over_strides_with_the_rate_and_complex_ones_do_
             let e: Vec<f64> = (0..n).map(|j| recorded.gyr[axis][j] - still.gyr[axis][j] - w[j]).collect();
             integral(&e).abs()
         };
-        let s = &cfg.simplified;
-        let scale_tc = spec.gyro_sensitivity_tc_per_c;
+        let true_tc = spec.gyro_sensitivity_tc_per_c;
         // The velocity error no constant scale can absorb, from the true sensor's profile: a
-        // protocol without a velocity term fits s̄, the mean true scale at ± its fit rate, and
-        // leaves ∫(s̄ − s(ω))ω dt (sensor-axis rate ω = sign · sagittal rate).
+        // fit without a velocity term absorbs s̄, the true scale averaged over its rotations'
+        // rates, and leaves ∫(s̄ − s(ω))ω dt (sensor-axis rate ω = sign · sagittal rate).
         let sign = ts.mounting.sagittal_mapping().gyro_axis.sign();
-        let fit = s.scale_fit_rate_deg_s;
-        let s_bar = 0.5 * (true_scale(model, axis, fit) + true_scale(model, axis, -fit));
+        let s_bar = absorbed_scale(model, axis, &cfg.simplified.main);
         let velocity_error =
             integral(&w.iter().map(|x| (s_bar - true_scale(model, axis, sign * x)) * x).collect::<Vec<_>>()).abs();
-        // Lower bound for the simplified protocol: that error (1% off for ω′ ≠ ω), less the
-        // largest contributions of the calibration's own errors: the constant scale error (on
-        // the net angle change and, through s(ω) ≠ 1, on 1% of ∫|ω|), misalignment (net change
-        // of the out-of-plane angles) and the temperature terms.
-        let simplified_low = 0.99 * velocity_error
-            - s.gyro_scale.1 * 1.01 * (int_w + 0.01 * int_abs_w)
-            - s.gyro_misalignment * 1.01 * int_others
-            - s.gyro_scale_tc_relative * scale_tc * (dt_max * int_w + dt_range * int_abs_w)
-            - s.gyro_scale.1 * scale_tc * dt_max * int_abs_w;
-        // Upper bound for the complex protocol: its table residual and interpolation on ∫|ω|,
-        // its constant scale and misalignment errors on the net angle changes, temperature terms.
-        let c = &cfg.complex;
-        let residual = c.velocity_table.as_ref().unwrap().scale_residual;
-        let interp: f64 = integral(
-            &w.iter()
-                .map(|x| (residual + complex_interpolation_error(sim, model, axis, *x)) * 1.01 * x.abs())
-                .collect::<Vec<_>>(),
-        );
-        let complex_high = interp
-            + c.gyro_scale.1 * 1.01 * (int_w + 0.01 * int_abs_w)
-            + c.gyro_misalignment * 1.01 * int_others
-            + c.gyro_scale_tc_relative * scale_tc * (dt_max * int_w + dt_range * int_abs_w)
-            + c.gyro_scale.1 * scale_tc * dt_max * int_abs_w;
-        println!(
-            "{name}: {:.0} s of whole strides; motion-induced drift bounds: simplified ≥ {simplified_low:.3}°, complex ≤ {complex_high:.3}°",
-            t1 - t0
-        );
-        assert!(simplified_low > complex_high, "{name}: the bounds do not separate the protocols");
+        let (mut lows, mut highs) = (Vec::new(), Vec::new());
         for cal_name in ["cal1", "cal2", "cal3", "cal4"] {
             let cal = sim.calibration(cal_name).unwrap();
+            let b = gyro_error_model(sim, cal, name, axis);
+            // The calibration's own errors: constant scale (on the net angle change and,
+            // through s(ω) ≠ 1, on 1% of ∫|ω|), misalignment (net change of the out-of-plane
+            // angles) and the temperature terms.
+            let own = b.scale * 1.01 * (int_w + 0.01 * int_abs_w)
+                + b.misalignment * 1.01 * int_others
+                + b.scale_tc * (dt_max * int_w + dt_range * int_abs_w)
+                + b.scale * true_tc * dt_max * int_abs_w;
             let d = motion_drift(cal);
-            println!("  {cal_name} ({}): {d:.3}°", cal.protocol);
             if cal.protocol == "simplified" {
-                assert!(d >= simplified_low, "{name} {cal_name}: drift {d:.3}° below {simplified_low:.3}°");
+                // At least that velocity error (1% off for ω′ ≠ ω), less the fit's own errors.
+                let low = 0.99 * velocity_error - own;
+                println!("{name} {cal_name} (simplified): drift {d:.3}° ≥ {low:.3}°");
+                assert!(d >= low, "{name} {cal_name}: drift {d:.3}° below {low:.3}°");
+                lows.push(low);
             } else {
-                assert!(d <= complex_high, "{name} {cal_name}: drift {d:.3}° above {complex_high:.3}°");
+                // At most the table's error and interpolation on ∫|ω|, plus its own errors.
+                let imu = &cal.imus[name];
+                let interp: f64 = integral(
+                    &w.iter()
+                        .map(|x| (b.table + table_interpolation_error(imu, model, axis, *x)) * 1.01 * x.abs())
+                        .collect::<Vec<_>>(),
+                );
+                let high = interp + own;
+                println!("{name} {cal_name} (complex): drift {d:.3}° ≤ {high:.3}°");
+                assert!(d <= high, "{name} {cal_name}: drift {d:.3}° above {high:.3}°");
+                highs.push(high);
             }
         }
+        let (low, high) = (lows.iter().fold(f64::MAX, |a, &x| a.min(x)), highs.iter().fold(0.0, |a: f64, &x| a.max(x)));
+        assert!(low > high, "{name}: the bounds do not separate the protocols ({low:.3}° vs {high:.3}°)");
     }
 }
 

@@ -35,9 +35,10 @@ pub struct SimulateArgs {
     /// Write into a non-empty directory, replacing the files the trial consists of.
     #[arg(long)]
     pub force: bool,
-    /// Also record a calibration session of every protocol (ferraris, turntable, multipose,
-    /// temperature) from each IMU's true sensor model, as session directories
-    /// DIR/<segment>-<protocol>/ that `kftune calibrate` reads.
+    /// Also write calibration sessions that `kftune calibrate` reads: the sessions each of the
+    /// trial's calibrations was fitted from (DIR/cal1/<segment>-ferraris/, …), and one session
+    /// of every protocol (ferraris, turntable, multipose, temperature) from each IMU's true
+    /// sensor model (DIR/<segment>-<protocol>/).
     #[arg(long, value_name = "DIR")]
     pub calibration_sessions: Option<PathBuf>,
 }
@@ -97,10 +98,17 @@ pub fn run(args: SimulateArgs) -> anyhow::Result<ExitCode> {
                     .with_context(|| format!("cannot write the session {}", out.display()))?;
             }
         }
+        for (cal, name, session, spec) in &trial.calibration_sessions {
+            let out = dir.join(cal).join(name);
+            write_session_dir(&out, session, spec)
+                .with_context(|| format!("cannot write the session {}", out.display()))?;
+        }
         println!(
-            "wrote {} calibration sessions ({} IMUs × ferraris, turntable, multipose, temperature) under {}",
+            "wrote {} calibration sessions ({} IMUs × ferraris, turntable, multipose, temperature) and the {} sessions \
+             the trial's calibrations were fitted from (DIR/cal1/…) under {}",
             4 * trial.true_sensors.len(),
             trial.true_sensors.len(),
+            trial.calibration_sessions.len(),
             dir.display()
         );
     }

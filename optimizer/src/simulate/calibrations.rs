@@ -3,31 +3,27 @@
 //! [`SensorSpec`] holds the part-level figures a MEMS datasheet gives (sensitivity and its
 //! tolerance, cross-axis sensitivity, zero-rate/zero-g offset, temperature coefficients,
 //! g-sensitivity, nonlinearity of the gyroscope scale); [`true_model`] draws one IMU's exact
-//! model from them. A calibration is the true model seen through a protocol's errors,
-//! [`CalibrationErrors`]:
+//! model from them. The trial's calibrations are *fitted*, as a lab makes them: each
+//! [`CalibrationPlan`] records calibration sessions from every IMU's true model
+//! ([`super::sessions`]) with its equipment's errors and fits them with kftune's own
+//! protocols ([`crate::calibration`]):
 //!
-//! * *simplified* (six static poses for the accelerometer; 90° turns on a hand-turned wheel
-//!   for the gyroscope; a heat chamber for linear temperature terms): the gyroscope scale is
-//!   fitted at the wheel's rate in both directions, so it absorbs the mean of the true scale
-//!   there but no velocity dependence; its angle reference (a hand-turned 90°) leaves a scale
-//!   error of 0.5–2%; offsets and temperature terms are coarse; g-sensitivity is not modelled;
-//! * *complex* (turntable at ±100…500 deg/s): the velocity-dependent scale is fitted as a
-//!   table at the turntable's rates, and every residual is about an order of magnitude
-//!   smaller. The accelerometer is calibrated in six poses by both protocols, so its errors
-//!   differ less between them.
+//! * *simplified* (cal1, cal2): Ferraris with 90° turns on a hand-turned wheel, each stopping
+//!   within ±2° of its mark; no velocity-dependent term;
+//! * *complex* (cal3, cal4): a rate turntable at ±100…450 deg/s (rate accuracy ±0.01 %), with
+//!   a per-axis scale table at the stage rates.
 //!
-//! Every error is drawn with a magnitude in `[min, max]` and a random sign, so the configured
-//! maxima are hard bounds (the tests derive their margins from them).
+//! Both get their temperature terms from a heat-chamber session with the same equipment.
 
 use std::collections::BTreeMap;
 
 use nalgebra::Matrix3;
 
 use super::sensor::model_units;
-use crate::calibration::convert::{convert_segment, counts_for};
+use super::sessions::{SessionNoise, SessionSpec, record_session};
 use crate::calibration::{
-    CALIBRATION_FORMAT_VERSION, CalibrationFile, GyroscopeModel, ImuCalibration, LinearSensorModel, Provenance,
-    RateCorrection,
+    CALIBRATION_FORMAT_VERSION, CalibrationFile, Fit, FitOptions, GyroscopeModel, ImuCalibration, LinearSensorModel,
+    Protocol, Provenance, RateCorrection, Session, fit_session,
 };
 use crate::numeric::SeededRng;
 
@@ -106,10 +102,6 @@ fn to_rows(m: &Matrix3<f64>) -> [[f64; 3]; 3] {
     std::array::from_fn(|i| std::array::from_fn(|j| m[(i, j)]))
 }
 
-fn from_rows(m: &[[f64; 3]; 3]) -> Matrix3<f64> {
-    Matrix3::from_fn(|i, j| m[i][j])
-}
-
 /// The gain matrix (units per count) of a sensor with per-axis sensitivity `counts_per_unit`
 /// × (1 + e) and cross-axis coupling `c`: counts = diag(S)(I + C)·x, so M = ((I + C))⁻¹ diag(S)⁻¹.
 fn gain_from(rng: &mut SeededRng, counts_per_unit: f64, tolerance: f64, cross: f64) -> Matrix3<f64> {
@@ -172,182 +164,163 @@ pub fn true_model(spec: &SensorSpec, rng: &mut SeededRng) -> ImuCalibration {
     }
 }
 
-/// The residual errors a calibration protocol leaves. Scale-type errors are fractions; each
-/// `(min, max)` is the range of an error's magnitude (sign random), a single number is the
-/// maximum magnitude.
+/// How one protocol of the trial makes its calibration: the sessions it records from each
+/// IMU's true sensor and fits (SPEC §15). The sessions' seeds are set per calibration and
+/// IMU from the trial seed; the ones here are placeholders.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CalibrationErrors {
-    /// Gyroscope scale error per axis, fraction.
-    pub gyro_scale: (f64, f64),
-    /// Gyroscope misalignment error (off-diagonal terms of the gain, relative).
-    pub gyro_misalignment: f64,
-    /// Gyroscope offset error at 25 °C, deg/s.
-    pub gyro_bias_deg_s: (f64, f64),
-    /// Relative error of the offset temperature coefficient.
-    pub gyro_bias_tc_relative: f64,
-    /// Relative error of the sensitivity temperature coefficient.
-    pub gyro_scale_tc_relative: f64,
-    /// Relative error of the g-sensitivity; `None`: not modelled (G = 0).
-    pub gyro_g_sensitivity_relative: Option<f64>,
-    /// The fitted velocity-dependent correction; `None`: none (a single scale per axis,
-    /// fitted at `scale_fit_rate_deg_s` in both directions).
-    pub velocity_table: Option<VelocityFit>,
-    /// The rate at which a protocol without a velocity term fits its scale, deg/s.
-    pub scale_fit_rate_deg_s: f64,
-    /// Accelerometer scale error, fraction.
-    pub accel_scale: f64,
-    pub accel_misalignment: f64,
-    /// Accelerometer offset error, mg.
-    pub accel_bias_mg: f64,
-    /// Relative error of the accelerometer temperature terms (offset and sensitivity).
-    pub accel_tc_relative: f64,
+pub struct CalibrationPlan {
+    /// The file's `protocol` group (`simplified`, `complex`), which the study pools by.
+    pub group: String,
+    /// The session the model at room temperature is fitted from (ferraris or turntable).
+    pub main: SessionSpec,
+    /// The heat-chamber session the temperature terms (b₁, M₁) come from (protocol
+    /// `temperature`), added by [`crate::calibration::with_temperature_terms`].
+    pub temperature: SessionSpec,
+    /// The equipment in words, for the provenance.
+    pub equipment: String,
 }
 
-/// A velocity-dependent scale table fitted at given rates.
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct VelocityFit {
-    /// Turntable rates, deg/s (increasing).
-    pub rates_deg_s: Vec<f64>,
-    /// Error of each fitted scale, fraction (maximum magnitude).
-    pub scale_residual: f64,
-}
+/// Room temperature of the sessions at one temperature, °C.
+const ROOM_C: f64 = 25.0;
+/// The heat chamber's plateaus, °C.
+const CHAMBER_C: [f64; 3] = [10.0, 25.0, 40.0];
 
-impl CalibrationErrors {
-    /// The simplified protocol (SPEC §12: gyro scale error 0.5–2%, no velocity term, coarse
-    /// offsets and temperature terms).
-    pub fn simplified() -> Self {
+impl CalibrationPlan {
+    /// The paper's simplified protocol: six static poses and a 90° turn about each axis on a
+    /// hand-turned wheel (about a second per turn), each turn stopping within ±2° of its mark
+    /// — so every gyro scale is off by up to 2/88 ≈ 2.3 % (θ/(θ + δ) − 1) — fitted by the
+    /// Ferraris closed form; the same wheel in a heat chamber gives the temperature terms.
+    /// There is no velocity-dependent term: the scale is fitted at the wheel's rates.
+    pub fn simplified(noise: SessionNoise) -> Self {
+        let mut main = SessionSpec::new(Protocol::Ferraris, 0);
+        main.rotation_angle_deg = 90.0;
+        main.hand_turn_error_deg = 2.0;
+        main.rotation_s = 1.0;
+        main.temperatures_c = vec![ROOM_C];
+        main.noise = noise;
+        let mut temperature = main.clone();
+        temperature.protocol = Protocol::Temperature;
+        temperature.temperatures_c = CHAMBER_C.to_vec();
         Self {
-            gyro_scale: (0.005, 0.02),
-            gyro_misalignment: 0.003,
-            gyro_bias_deg_s: (0.02, 0.06),
-            gyro_bias_tc_relative: 0.3,
-            gyro_scale_tc_relative: 0.3,
-            gyro_g_sensitivity_relative: None,
-            velocity_table: None,
-            scale_fit_rate_deg_s: 150.0,
-            accel_scale: 0.003,
-            accel_misalignment: 0.002,
-            accel_bias_mg: 3.0,
-            accel_tc_relative: 0.3,
+            group: "simplified".into(),
+            main,
+            temperature,
+            equipment: "Simplified protocol: six static poses and one 90° turn about each axis on a hand-turned \
+                        wheel (about 1 s per turn; each turn stops within ±2° of its mark), at 25 °C; the same \
+                        poses and turns in a heat chamber at 10, 25 and 40 °C for the temperature terms."
+                .into(),
         }
     }
 
-    /// The complex protocol: a turntable at ±100…500 deg/s, residuals about ten times smaller.
-    pub fn complex() -> Self {
-        Self {
-            gyro_scale: (0.0, 0.001),
-            gyro_misalignment: 0.0003,
-            gyro_bias_deg_s: (0.0, 0.005),
-            gyro_bias_tc_relative: 0.03,
-            gyro_scale_tc_relative: 0.03,
-            gyro_g_sensitivity_relative: Some(0.1),
-            velocity_table: Some(VelocityFit {
-                rates_deg_s: vec![-500.0, -400.0, -300.0, -200.0, -100.0, 100.0, 200.0, 300.0, 400.0, 500.0],
-                scale_residual: 0.0001,
-            }),
-            scale_fit_rate_deg_s: 150.0,
-            accel_scale: 0.0015,
-            accel_misalignment: 0.001,
-            accel_bias_mg: 1.5,
-            accel_tc_relative: 0.1,
-        }
+    /// The paper's complex protocol: six static poses and a rate turntable at ±100…450 deg/s
+    /// about each axis (rate accuracy ±0.01 %), fitted with a per-axis scale table at the
+    /// stage rates; the turntable in a heat chamber (360° turns, whose angle is off by at most
+    /// the same 0.01 %) gives the temperature terms.
+    pub fn complex(noise: SessionNoise) -> Self {
+        let accuracy = 1e-4;
+        let mut main = SessionSpec::new(Protocol::Turntable, 0);
+        main.stage_rate_accuracy = accuracy;
+        main.temperatures_c = vec![ROOM_C];
+        main.noise = noise;
+        let mut temperature = SessionSpec::new(Protocol::Temperature, 0);
+        temperature.rotation_angle_deg = 360.0;
+        temperature.hand_turn_error_deg = 360.0 * accuracy;
+        temperature.temperatures_c = CHAMBER_C.to_vec();
+        temperature.noise = noise;
+        let equipment = format!(
+                "Complex protocol: six static poses and a rate turntable (rate accuracy ±{} %) at ±{} deg/s about \
+                 each axis, {} s per stage, at 25 °C; 360° turntable turns in a heat chamber at 10, 25 and 40 °C \
+                 for the temperature terms.",
+                accuracy * 100.0,
+                main.stage_rates_deg_s.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(", "),
+            main.stage_s
+        );
+        Self { group: "complex".into(), main, temperature, equipment }
     }
 }
 
-/// A linear model's gain seen through a scale error per axis and a misalignment error.
-fn perturbed_gain(
-    rng: &mut SeededRng,
-    gain: &[[f64; 3]; 3],
-    scale: (f64, f64),
-    misalignment: f64,
-    extra: [f64; 3],
-) -> Matrix3<f64> {
-    let e = Matrix3::from_fn(|i, j| {
-        if i == j { (1.0 + signed(rng, scale.0, scale.1)) * extra[i] } else { signed(rng, 0.0, misalignment) }
-    });
-    e * from_rows(gain)
+/// A calibration of the trial and the sessions it was fitted from.
+#[derive(Clone, Debug)]
+pub struct FittedCalibration {
+    pub file: CalibrationFile,
+    /// (directory name `<segment>-<protocol>`, session, how it was recorded), per IMU the
+    /// main session then the temperature session.
+    pub sessions: Vec<(String, Session, SessionSpec)>,
 }
 
-/// One IMU's model under a protocol with `errors`, given its true model.
-pub fn calibrated_model(
-    truth: &ImuCalibration,
-    errors: &CalibrationErrors,
-    spec: &SensorSpec,
-    rng: &mut SeededRng,
-) -> ImuCalibration {
-    let tg = &truth.gyroscope;
-    let RateCorrection::Table { rates_deg_s, scales, .. } = &tg.rate_correction else {
-        panic!("the true gyroscope model has a scale table");
-    };
-    let true_scale = |axis: usize, w: f64| {
-        RateCorrection::Table { rates_deg_s: rates_deg_s.clone(), scales: scales.clone(), valid_range_deg_s: 500.0 }
-            .apply(axis, w)
-            / w
-    };
-    // Without a velocity term, the fitted scale is the mean of the true scale at ± the fit rate.
-    let (extra, rate_correction) = match &errors.velocity_table {
-        None => {
-            let w = errors.scale_fit_rate_deg_s;
-            (std::array::from_fn(|a| 0.5 * (true_scale(a, w) + true_scale(a, -w))), RateCorrection::None)
+/// Record `plan`'s sessions from every IMU's true model (`sensors`: segment → model) and fit
+/// them into the calibration `name` (e.g. `cal1`), seeded from `seed` and the name.
+pub fn fit_trial_calibration(
+    name: &str,
+    plan: &CalibrationPlan,
+    sensors: &BTreeMap<String, ImuCalibration>,
+    seed: u64,
+    fitted_at: &str,
+) -> Result<FittedCalibration, String> {
+    let mut imus = BTreeMap::new();
+    let mut residuals = BTreeMap::new();
+    let mut standard_errors = BTreeMap::new();
+    let mut sessions = Vec::new();
+    let mut method = String::new();
+    for (seg, truth) in sensors {
+        let mut rng = SeededRng::derived(seed, &["sim", "calibration", name, seg]);
+        let mut fit_one = |template: &SessionSpec| -> Result<Fit, String> {
+            let spec = SessionSpec { seed: rng.next_u64(), noise_seed: rng.next_u64(), ..template.clone() };
+            let mut session = record_session(truth, &spec);
+            let dir = format!("{seg}-{}", spec.protocol.name());
+            session.name = format!("{name}/{dir}");
+            let options = FitOptions {
+                imu: seg.clone(),
+                group: Some(plan.group.clone()),
+                fitted_by: "kftune simulate".into(),
+                fitted_at: fitted_at.into(),
+                ..FitOptions::default()
+            }
+            .with_settings(&spec.settings());
+            let fit = fit_session(&session, spec.protocol, &options).map_err(|problems| {
+                let listed: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
+                format!("{name}, {seg}: the simulated {} session does not fit: {}", spec.protocol.name(), listed.join("; "))
+            })?;
+            sessions.push((dir, session, spec));
+            Ok(fit)
+        };
+        let mut fit = fit_one(&plan.main)?;
+        let temperature = fit_one(&plan.temperature)?;
+        let room = plan.main.temperatures_c.first().copied().unwrap_or(ROOM_C);
+        crate::calibration::with_temperature_terms(&mut fit, &temperature, Some(room));
+        let summaries = |prefix: &str, r: &BTreeMap<String, f64>| -> Vec<(String, f64)> {
+            r.iter().filter(|(k, _)| !k.contains('@')).map(|(k, v)| (format!("{seg}.{prefix}{k}"), *v)).collect()
+        };
+        residuals.extend(summaries("", &fit.file.provenance.residuals));
+        residuals.extend(summaries("temperature.", &temperature.file.provenance.residuals));
+        standard_errors.extend(fit.file.provenance.standard_errors.clone());
+        if method.is_empty() {
+            method = format!("{} {}", plan.equipment, fit.file.provenance.method);
         }
-        Some(fit) => {
-            let table = std::array::from_fn(|a| {
-                fit.rates_deg_s
-                    .iter()
-                    .map(|&w| true_scale(a, w) * (1.0 + signed(rng, 0.0, fit.scale_residual)))
-                    .collect()
-            });
-            (
-                [1.0; 3],
-                RateCorrection::Table { rates_deg_s: fit.rates_deg_s.clone(), scales: table, valid_range_deg_s: 500.0 },
-            )
-        }
-    };
-    let gain = perturbed_gain(rng, &tg.gain, errors.gyro_scale, errors.gyro_misalignment, extra);
-    // Temperature terms: the true ones with a relative error.
-    let rel = |rng: &mut SeededRng, x: f64, r: f64| x * (1.0 + signed(rng, 0.0, r));
-    let gain_tc = {
-        let tc = from_rows(&tg.gain_per_degc);
-        let f = nalgebra::Vector3::from_fn(|_, _| 1.0 + signed(rng, 0.0, errors.gyro_scale_tc_relative));
-        Matrix3::from_diagonal(&f) * tc
-    };
-    let bias: [f64; 3] = std::array::from_fn(|a| {
-        tg.bias[a] + signed(rng, errors.gyro_bias_deg_s.0, errors.gyro_bias_deg_s.1) * spec.gyro_counts_per_deg_s
-    });
-    let bias_tc: [f64; 3] = std::array::from_fn(|a| rel(rng, tg.bias_per_degc[a], errors.gyro_bias_tc_relative));
-    let g_sensitivity = match errors.gyro_g_sensitivity_relative {
-        None => [[0.0; 3]; 3],
-        Some(r) => std::array::from_fn(|i| std::array::from_fn(|j| rel(rng, tg.g_sensitivity[i][j], r))),
-    };
-    // Accelerometer.
-    let ta = &truth.accelerometer;
-    let a_gain = perturbed_gain(rng, &ta.gain, (0.0, errors.accel_scale), errors.accel_misalignment, [1.0; 3]);
-    let a_gain_tc = {
-        let f = nalgebra::Vector3::from_fn(|_, _| 1.0 + signed(rng, 0.0, errors.accel_tc_relative));
-        Matrix3::from_diagonal(&f) * from_rows(&ta.gain_per_degc)
-    };
-    let counts_per_mg = spec.accel_counts_per_g / 1000.0;
-    let a_bias: [f64; 3] = std::array::from_fn(|a| ta.bias[a] + signed(rng, 0.0, errors.accel_bias_mg) * counts_per_mg);
-    let a_bias_tc: [f64; 3] = std::array::from_fn(|a| rel(rng, ta.bias_per_degc[a], errors.accel_tc_relative));
-    ImuCalibration {
-        reference_temperature: truth.reference_temperature,
-        accelerometer: LinearSensorModel {
-            gain: to_rows(&a_gain),
-            gain_per_degc: to_rows(&a_gain_tc),
-            bias: a_bias,
-            bias_per_degc: a_bias_tc,
-        },
-        gyroscope: GyroscopeModel {
-            gain: to_rows(&gain),
-            gain_per_degc: to_rows(&gain_tc),
-            bias,
-            bias_per_degc: bias_tc,
-            g_sensitivity,
-            rate_correction,
-        },
+        imus.extend(fit.file.imus);
     }
+    let provenance = Provenance {
+        fitted_by: "kftune simulate (fitted from simulated calibration sessions of the true sensors)".into(),
+        fitted_at: fitted_at.into(),
+        method,
+        residuals,
+        notes: Some(format!(
+            "Synthetic: every IMU's {} and temperature sessions were recorded by the simulator from its true sensor \
+             model (white noise at the trial's densities, 16-bit counts, the equipment errors stated in the method; \
+             trial seed {seed}) and fitted by kftune's {} and temperature protocols. Residuals are the fits' own \
+             (`<segment>.<kind>.<name>_rms`; `<segment>.temperature.…` for the heat-chamber session); `kftune \
+             simulate --calibration-sessions DIR` writes the sessions.",
+            plan.main.protocol.name(),
+            plan.main.protocol.name()
+        )),
+        session: Some(format!(
+            "{name}/<segment>-{} and {name}/<segment>-temperature (simulated)",
+            plan.main.protocol.name()
+        )),
+        standard_errors,
+    };
+    Ok(FittedCalibration { file: calibration_file(&plan.group, provenance, imus), sessions })
 }
 
 /// A calibration file around per-IMU models.
@@ -365,61 +338,3 @@ pub fn calibration_file(
     }
 }
 
-/// The residuals a lab would report for `cal`, computed against the true models at the
-/// protocol's own conditions (at 25 °C): the gyroscope rate error at ±100…500 deg/s about
-/// each axis, the angle error of 90° turns at the fit rate, the offset error at rest, and the
-/// accelerometer error in the six gravity poses.
-pub fn residuals(
-    cal: &CalibrationFile,
-    truths: &BTreeMap<String, ImuCalibration>,
-    fit_rate: f64,
-) -> BTreeMap<String, f64> {
-    let exact = calibration_file("exact", Provenance::default(), truths.clone());
-    let mut rate_sq = Vec::new();
-    let mut turn_sq = Vec::new();
-    let mut bias_sq = Vec::new();
-    let mut acc_sq = Vec::new();
-    let g = 9.81;
-    for (name, truth) in truths {
-        let imu = &cal.imus[name];
-        // Convert one sample of counts with `imu` (temperature at T₀).
-        let convert = |ua: [f64; 3], ug: [f64; 3]| {
-            let p = convert_segment(cal, imu, &ua.map(|x| vec![x]), &ug.map(|x| vec![x]), None);
-            (p.acc.map(|v| v[0]), p.gyr.map(|v| v[0]))
-        };
-        let t0 = truth.reference_temperature;
-        for axis in 0..3 {
-            let mut unit = [0.0; 3];
-            for sign in [1.0, -1.0] {
-                unit[axis] = sign * g;
-                // At rest in a gravity pose.
-                let (ua, ug) = counts_for(&exact, truth, unit, [0.0; 3], t0);
-                let (a, w) = convert(ua, ug);
-                acc_sq.extend((0..3).map(|i| (a[i] - unit[i]).powi(2)));
-                bias_sq.push(w[axis].powi(2));
-                let mut up = [0.0; 3];
-                up[(axis + 1) % 3] = g;
-                for rate in [100.0, 200.0, 300.0, 400.0, 500.0, fit_rate] {
-                    let mut wv = [0.0; 3];
-                    wv[axis] = sign * rate;
-                    let (ua, ug) = counts_for(&exact, truth, up, wv, t0);
-                    let (_, w) = convert(ua, ug);
-                    if rate == fit_rate {
-                        // A 90° turn at the fit rate: angle error = 90° × relative rate error.
-                        turn_sq.push((90.0 * (w[axis] - wv[axis]) / rate).powi(2));
-                    } else {
-                        rate_sq.push((w[axis] - wv[axis]).powi(2));
-                    }
-                }
-            }
-        }
-    }
-    let rms = |v: &[f64]| (v.iter().sum::<f64>() / v.len() as f64).sqrt();
-    let round = |x: f64| (x * 1e6).round() / 1e6;
-    BTreeMap::from([
-        ("accel_six_pose_rms_m_s2".to_string(), round(rms(&acc_sq))),
-        ("gyro_offset_rms_deg_s".to_string(), round(rms(&bias_sq))),
-        ("gyro_rate_rms_deg_s_at_100_to_500".to_string(), round(rms(&rate_sq))),
-        ("gyro_turn_90_rms_deg".to_string(), round(rms(&turn_sq))),
-    ])
-}

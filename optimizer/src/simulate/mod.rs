@@ -14,7 +14,8 @@
 //! 3. [`sensor`]: the true sensors (exact calibration-schema models plus noise, bias
 //!    instability, self-heating and 16-bit quantisation), decimated to the IMU rate by a
 //!    centred window mean;
-//! 4. [`calibrations`]: the true sensor parameters and the four calibrations;
+//! 4. [`calibrations`]: the true sensor parameters, and the four calibrations fitted from
+//!    calibration sessions recorded from the true sensors ([`sessions`]);
 //! 5. [`instruments`]: potentiometers and the optical reference;
 //! 6. [`output`]: the manifest, CSV tables and the trial directory.
 //!
@@ -37,7 +38,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-pub use calibrations::{CalibrationErrors, SensorSpec, VelocityFit};
+pub use calibrations::{CalibrationPlan, FittedCalibration, SensorSpec};
 pub use chain::{GRAVITY, KinematicChain};
 pub use gait::{GaitConfig, GaitCurves, GaitTrajectory, HeelStrike, JOINTS, SEGMENTS};
 pub use instruments::PotentiometerSpec;
@@ -101,8 +102,10 @@ pub struct SimulationConfig {
     pub gyro_noise: NoiseModel,
     pub accel_noise: NoiseModel,
     pub heating: HeatingSpec,
-    pub simplified: CalibrationErrors,
-    pub complex: CalibrationErrors,
+    /// How cal1 and cal2 are made (sessions and fit).
+    pub simplified: CalibrationPlan,
+    /// How cal3 and cal4 are made.
+    pub complex: CalibrationPlan,
     pub potentiometer: PotentiometerSpec,
     /// Optical angle noise per segment, degrees RMS.
     pub optical_noise_deg: [f64; 4],
@@ -111,6 +114,20 @@ pub struct SimulationConfig {
 impl SimulationConfig {
     /// The defaults (those of the bundled trial) with the given seed.
     pub fn new(seed: u64) -> Self {
+        // 0.008 deg/s/√Hz and 10 deg/h-class bias instability.
+        let gyro_noise = NoiseModel { density: 0.008, bias_sd: 0.003, bias_correlation_s: 60.0 };
+        // 200 µg/√Hz and 0.05 mg bias instability.
+        let accel_noise = NoiseModel {
+            density: 200e-6 * crate::STANDARD_GRAVITY,
+            bias_sd: 0.05e-3 * crate::STANDARD_GRAVITY,
+            bias_correlation_s: 60.0,
+        };
+        // The calibration sessions see the same parts' white noise at their sample rate.
+        let session_noise = |rate_hz: f64| sessions::SessionNoise {
+            gyro_deg_s: gyro_noise.density * (rate_hz / 2.0).sqrt(),
+            accel_m_s2: accel_noise.density * (rate_hz / 2.0).sqrt(),
+        };
+        let rate = sessions::SessionSpec::new(crate::calibration::Protocol::Ferraris, 0).sample_rate_hz;
         Self {
             seed,
             duration_s: 60.0,
@@ -125,17 +142,11 @@ impl SimulationConfig {
             sensor_noise: true,
             instrument_noise: true,
             sensor: SensorSpec::default(),
-            // 0.008 deg/s/√Hz and 10 deg/h-class bias instability.
-            gyro_noise: NoiseModel { density: 0.008, bias_sd: 0.003, bias_correlation_s: 60.0 },
-            // 200 µg/√Hz and 0.05 mg bias instability.
-            accel_noise: NoiseModel {
-                density: 200e-6 * crate::STANDARD_GRAVITY,
-                bias_sd: 0.05e-3 * crate::STANDARD_GRAVITY,
-                bias_correlation_s: 60.0,
-            },
+            gyro_noise,
+            accel_noise,
             heating: HeatingSpec::default(),
-            simplified: CalibrationErrors::simplified(),
-            complex: CalibrationErrors::complex(),
+            simplified: CalibrationPlan::simplified(session_noise(rate)),
+            complex: CalibrationPlan::complex(session_noise(rate)),
             potentiometer: PotentiometerSpec::default(),
             optical_noise_deg: instruments::OPTICAL_NOISE_DEG,
         }
@@ -204,6 +215,9 @@ pub struct SimulatedTrial {
     pub tables: Vec<CsvTable>,
     /// (path in the trial directory, calibration): cal1, cal2 simplified; cal3, cal4 complex.
     pub calibrations: Vec<(String, CalibrationFile)>,
+    /// The sessions each calibration was fitted from: (calibration name, directory name
+    /// `<segment>-<protocol>`, session, how it was recorded).
+    pub calibration_sessions: Vec<(String, String, crate::calibration::Session, sessions::SessionSpec)>,
     /// The true sensors, one per segment (in [`SEGMENTS`] order).
     pub true_sensors: Vec<TrueSensor>,
     /// IMU time stamps, s.
@@ -366,32 +380,21 @@ pub fn simulate(config: &SimulationConfig) -> SimulatedTrial {
     let truth_deg: Vec<Vec<f64>> =
         (0..4).map(|s| imu_time_s.iter().map(|&t| gait.at(t).segments[s].value).collect()).collect();
 
-    // The four calibrations.
+    // The four calibrations, fitted from sessions recorded from the true sensors.
     let truths: BTreeMap<String, ImuCalibration> =
         true_sensors.iter().map(|s| (s.segment.clone(), s.model.clone())).collect();
-    let calibrations: Vec<(String, CalibrationFile)> = (1..=4)
-        .map(|i| {
-            let name = format!("cal{i}");
-            let simplified = i <= 2;
-            let errors = if simplified { &config.simplified } else { &config.complex };
-            let imus: BTreeMap<String, ImuCalibration> = truths
-                .iter()
-                .map(|(seg, truth)| {
-                    let mut rng = SeededRng::derived(seed, &["sim", "calibration", &name, seg]);
-                    (seg.clone(), calibrations::calibrated_model(truth, errors, &config.sensor, &mut rng))
-                })
-                .collect();
-            let protocol = if simplified { "simplified" } else { "complex" };
-            let draft = calibrations::calibration_file(protocol, Provenance::default(), imus.clone());
-            let provenance = output::provenance(
-                i,
-                simplified,
-                seed,
-                calibrations::residuals(&draft, &truths, errors.scale_fit_rate_deg_s),
-            );
-            (format!("calibrations/{name}.json"), calibrations::calibration_file(protocol, provenance, imus))
-        })
-        .collect();
+    let mut calibrations = Vec::new();
+    let mut calibration_sessions = Vec::new();
+    for i in 1..=4 {
+        let name = format!("cal{i}");
+        let plan = if i <= 2 { &config.simplified } else { &config.complex };
+        let fitted_at = format!("2016-02-{:02}", 1 + 7 * (i - 1));
+        let fitted = calibrations::fit_trial_calibration(&name, plan, &truths, seed, &fitted_at)
+            .unwrap_or_else(|e| panic!("the simulated calibration sessions must fit: {e}"));
+        calibrations.push((format!("calibrations/{name}.json"), fitted.file));
+        calibration_sessions
+            .extend(fitted.sessions.into_iter().map(|(dir, session, spec)| (name.clone(), dir, session, spec)));
+    }
 
     let tables = output::tables(config, &gait, &imu_time_s, &outputs, &truth_deg);
     let manifest = output::manifest(config, &true_sensors, &calibrations);
@@ -400,6 +403,7 @@ pub fn simulate(config: &SimulationConfig) -> SimulatedTrial {
         manifest,
         tables,
         calibrations,
+        calibration_sessions,
         true_sensors,
         imu_time_s,
         truth_deg,

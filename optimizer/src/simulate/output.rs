@@ -5,13 +5,12 @@
 //! (optical rate, degrees); `truth.csv` (true angles at the IMU times, degrees, 6 decimals);
 //! `calibrations/cal1.json … cal4.json`. All streams share the IMU's clock origin.
 
-use std::collections::BTreeMap;
 
 use super::SimulationConfig;
 use super::gait::{GaitTrajectory, JOINTS, SEGMENTS};
 use super::instruments;
 use super::sensor::{SensorOutput, TrueSensor};
-use crate::calibration::{CalibrationFile, Provenance};
+use crate::calibration::CalibrationFile;
 use crate::trial::manifest::{
     AngleTable, AngleUnit, ImuFormat, ImuTable, JointSpec, JointTable, MANIFEST_FORMAT_VERSION, Manifest, Metadata,
     SegmentSpec, TimeUnit,
@@ -169,35 +168,5 @@ pub fn manifest(
             max_gap_s: None,
         }),
         truth: Some(angle_table("truth.csv")),
-    }
-}
-
-/// The provenance of calibration `index` (1-based).
-pub fn provenance(index: usize, simplified: bool, seed: u64, residuals: BTreeMap<String, f64>) -> Provenance {
-    let repetition = if simplified { index } else { index - 2 };
-    let method = if simplified {
-        "Simplified protocol. Accelerometer: six static poses (±x, ±y, ±z aligned with gravity), least-squares fit \
-         of gain and offset. Gyroscope: offset from the static poses; scale from consecutive 90° turns about each \
-         axis and direction on a hand-turned wheel (about 150 deg/s), least-squares fit of the integrated rate to \
-         90°; no velocity-dependent term and no g-sensitivity. Temperature: linear model from a heat-chamber ramp \
-         (10–50 °C)."
-    } else {
-        "Complex protocol. Accelerometer: six static poses as in the simplified protocol. Gyroscope: turntable \
-         (rate stability 1e-6) at ±100, 200, 300, 400, 500 deg/s about each axis; least-squares fit of the measured \
-         to the reference rate, giving gain, misalignment and a per-axis velocity-dependent scale table \
-         interpolated linearly between the turntable rates; g-sensitivity from the static poses. Temperature: \
-         linear model from a heat-chamber ramp (10–50 °C)."
-    };
-    Provenance {
-        fitted_by: "kftune simulate (synthetic calibration of the simulated IMUs)".into(),
-        fitted_at: format!("2016-02-{:02}", 1 + 7 * (index - 1)),
-        method: method.into(),
-        residuals,
-        session: None,
-        standard_errors: BTreeMap::new(),
-        notes: Some(format!(
-            "Synthetic: the true sensor models seen through the {} protocol's error magnitudes (seed {seed}, repetition {repetition}). Residuals are this calibration's errors against the true sensors at the protocol's own conditions (25 °C).",
-            if simplified { "simplified" } else { "complex" }
-        )),
     }
 }

@@ -157,14 +157,7 @@ pub struct SensorInput {
 /// The calibration file wrapper `counts_for` needs for units (the units of every simulated
 /// model: m/s², deg/s).
 pub fn model_units() -> crate::calibration::CalibrationUnits {
-    use crate::calibration::file::{RawUnit, TemperatureUnit};
-    use crate::trial::manifest::{AccelerationUnit, AngularRateUnit};
-    crate::calibration::CalibrationUnits {
-        raw: RawUnit::Counts,
-        accelerometer: AccelerationUnit::MetresPerSecondSquared,
-        gyroscope: AngularRateUnit::DegreesPerSecond,
-        temperature: TemperatureUnit::Celsius,
-    }
+    crate::calibration::fit::fitted_units()
 }
 
 /// A first-order Gauss–Markov process sampled exactly at step `dt`, started in its

@@ -10,6 +10,12 @@
 //! ([`crate::calibration::convert::counts_for`]), then white noise, 16-bit rounding and
 //! clipping are applied. Labels are imucal's (`x_p`… `z_rot`), turntable stages `x_+100`,
 //! multipose `static`/`motion`; transitions are unlabelled (blank `part`).
+//!
+//! The equipment's own errors can be added: a hand-turned rotation stops within
+//! ±`hand_turn_error_deg` of its mark (each turn its own uniform draw, on top of the constant
+//! `rotation_angle_error_deg`), and a turntable stage runs at its stated rate within a
+//! relative ±`stage_rate_accuracy`. Both are drawn from their own stream of `seed`, so adding
+//! them leaves the noise unchanged.
 
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -47,11 +53,19 @@ pub struct SessionSpec {
     pub rotation_angle_deg: f64,
     /// What the hand on the wheel really turned beyond the stated angle, degrees.
     pub rotation_angle_error_deg: f64,
+    /// Each rotation's real angle also differs from the stated one by a uniform draw in ± this
+    /// (a hand stopping the wheel at its mark), degrees.
+    #[serde(default)]
+    pub hand_turn_error_deg: f64,
     /// Length of each rotation, s.
     pub rotation_s: f64,
     /// Turntable stage rates (both directions are recorded), deg/s, and each stage's length.
     pub stage_rates_deg_s: Vec<f64>,
     pub stage_s: f64,
+    /// Each stage's real rate is its stated rate × (1 + u), u uniform in ± this (the
+    /// turntable's rate accuracy).
+    #[serde(default)]
+    pub stage_rate_accuracy: f64,
     /// Number of static poses of a multipose session.
     pub multipose_poses: usize,
     /// Temperatures: the session's (one) or the temperature protocol's plateaus, °C.
@@ -75,11 +89,13 @@ impl SessionSpec {
             motion_s: 2.0,
             rotation_angle_deg: -360.0,
             rotation_angle_error_deg: 0.0,
+            hand_turn_error_deg: 0.0,
             rotation_s: 4.0,
             // The paper's turntable went to 500 deg/s; a ±500 deg/s part whose sensitivity
             // is 2 % high clips before that (the session check says so), hence 450.
             stage_rates_deg_s: vec![100.0, 200.0, 300.0, 400.0, 450.0],
             stage_s: 4.0,
+            stage_rate_accuracy: 0.0,
             multipose_poses: 12,
             temperatures_c: if protocol == Protocol::Temperature { vec![10.0, 25.0, 40.0] } else { vec![25.0] },
             noise: SessionNoise::TYPICAL,
@@ -106,6 +122,8 @@ struct Recorder<'a> {
     spec: &'a SessionSpec,
     wrapper: CalibrationFile,
     rng: SeededRng,
+    /// The equipment's errors (hand-turn stops, turntable rates).
+    equipment: SeededRng,
     nominal_gyro: f64,
     nominal_acc: f64,
     acc: [Vec<f64>; 3],
@@ -222,6 +240,7 @@ pub fn record_session(model: &ImuCalibration, spec: &SessionSpec) -> Session {
         spec,
         wrapper,
         rng: SeededRng::derived(spec.noise_seed, &["sim", "calibration_session", spec.protocol.name()]),
+        equipment: SeededRng::derived(spec.seed, &["sim", "calibration_session", spec.protocol.name(), "equipment"]),
         nominal_gyro: nominal(&model.gyroscope.gain),
         nominal_acc: nominal(&model.accelerometer.gain),
         acc: Default::default(),
@@ -253,7 +272,9 @@ pub fn record_session(model: &ImuCalibration, spec: &SessionSpec) -> Session {
                     for sign in [1.0, -1.0] {
                         let w = sign * rate;
                         let label = format!("{}_{}{}", ["x", "y", "z"][axis], if w > 0.0 { "+" } else { "-" }, rate);
-                        r.spin(&label, axis, w, spec.stage_s);
+                        let a = spec.stage_rate_accuracy;
+                        let real = if a > 0.0 { w * (1.0 + r.equipment.uniform_in(-a, a)) } else { w };
+                        r.spin(&label, axis, real, spec.stage_s);
                     }
                 }
             }
@@ -294,7 +315,9 @@ fn ferraris_block(r: &mut Recorder, rotation_deg: f64) {
         r.move_to(None, pose_attitude(axis, true), r.spec.motion_s);
         r.hold(None, 1.0);
         let e = Vector3::from_fn(|i, _| if i == axis { 1.0 } else { 0.0 });
-        r.turn(Some(["x_rot", "y_rot", "z_rot"][axis]), e, rotation_deg, r.spec.rotation_s);
+        let h = r.spec.hand_turn_error_deg;
+        let angle = if h > 0.0 { rotation_deg + r.equipment.uniform_in(-h, h) } else { rotation_deg };
+        r.turn(Some(["x_rot", "y_rot", "z_rot"][axis]), e, angle, r.spec.rotation_s);
         r.hold(None, 1.0);
     }
 }
