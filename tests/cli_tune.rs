@@ -147,3 +147,50 @@ fn filters_all_tunes_every_filter_and_reports_the_vqf_baseline() {
     let table = String::from_utf8(out.stdout).unwrap();
     assert!(table.contains("vqf") && table.contains("complementary-pi") && table.contains("soft"), "{table}");
 }
+
+#[test]
+fn quiet_prints_table_1_only_and_csv_writes_every_table_anova_reads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("tables");
+    let out = kftune()
+        .args(["tune", "--quiet", "--filters", "local,markovian", "--calibrations", "cal1,cal3"])
+        .args(["--population", "8", "--generations", "2", "--seed", "4", "--csv"])
+        .arg(&dir)
+        .arg(bundled())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("Kalman filters") && text.contains("accel use") && text.contains("trunk"), "{text}");
+    for absent in ["Repeated-measures ANOVA", "evaluations in", "GA runs (", "wrote"] {
+        assert!(!text.contains(absent), "--quiet printed {absent:?}: {text}");
+    }
+    // Table 1's lines are as wide as each other (sized to their content, not fixed widths).
+    for block in text.split("\n\n").filter(|b| b.contains('│')) {
+        let widths: Vec<usize> = block.lines().skip(1).map(|l| l.chars().count()).collect();
+        assert!(widths.windows(2).all(|w| w[0] == w[1]), "{block}");
+    }
+    let header = |name: &str| {
+        let text = std::fs::read_to_string(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert!(text.lines().count() > 1, "{name} has no rows");
+        text.lines().next().unwrap().to_string()
+    };
+    assert!(header("evaluations.csv").starts_with("trial,subject,filter,calibration,group"));
+    assert!(header("parameters.csv").contains("parameter,value"));
+    assert!(header("convergence.csv").contains("generation,best_cost"));
+    assert!(header("results.csv").contains("rmse_deg_mean"));
+    assert!(header("baselines.csv").contains("rmse_deg"));
+    assert_eq!(header("statistics.csv"), "subject,calibration,filter,segment,rmse_deg");
+    // kftune anova reads the files as they are.
+    for (file, subject) in [("statistics.csv", "subject"), ("evaluations.csv", "subject")] {
+        let out = kftune()
+            .arg("anova")
+            .arg(dir.join(file))
+            .args(["--subject", subject, "--factor", "calibration", "--factor", "filter", "--factor", "segment"])
+            .args(["--value", "rmse_deg"])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{file}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(String::from_utf8_lossy(&out.stdout).contains("calibration:filter"), "{file}");
+    }
+}

@@ -27,6 +27,7 @@ pub(crate) mod service;
 pub mod store;
 
 pub use server::{AppState, ServerConfig, ServerHandle, WorkerConfig, WorkerHandle, start, start_worker};
+pub use service::results::csv_files;
 
 /// Now, in unix milliseconds (the time unit of every stored timestamp).
 pub fn now_ms() -> i64 {

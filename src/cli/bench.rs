@@ -97,7 +97,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             8
         });
         let verdict = match target(kind) {
-            Some(t) => format!("target ≥ {t:.0}: {}", if batched >= t { "met" } else { "NOT met" }),
+            Some(t) => format!("target ≥ {t:.0}/s: {}", if batched >= t { "reached" } else { "below it" }),
             None => "no target".into(),
         };
         println!(
@@ -122,7 +122,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
         let evaluations: usize =
             result.parameters.iter().map(|p| p.evaluations).sum::<usize>() + result.parameters.len() * 6;
         println!(
-            "study: {} GA runs (3 filters × {} calibrations × 6 starts, population {}, {} generations) + {} validations in {secs:.2} s on {} threads ({:.0} evaluations/s; SPEC §14 target < 10 s: {})",
+            "study: {} GA runs (3 filters × {} calibrations × 6 starts, population {}, {} generations) + {} validations in {secs:.2} s on {} threads ({:.0} evaluations/s; target under 10 s: {})",
             result.parameters.len(),
             full.calibrations().len(),
             full.config.ga.population,
@@ -130,7 +130,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             result.parameters.len() * 6,
             rayon::current_num_threads(),
             evaluations as f64 / secs,
-            if secs < 10.0 { "met" } else { "NOT met" }
+            if secs < 10.0 { "reached" } else { "missed" }
         );
     }
     Ok(ExitCode::SUCCESS)

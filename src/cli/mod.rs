@@ -6,6 +6,7 @@ pub mod calibrate;
 pub mod serve;
 pub mod simulate;
 pub mod study_flags;
+pub mod tables;
 pub mod tune;
 pub mod validate;
 pub mod worker;

@@ -51,8 +51,8 @@ pub struct ServeArgs {
     pub lease_seconds: f64,
     /// Commit durability: `full` (an fsync per commit; a committed generation survives a
     /// power cut) or `normal` (survives a killed process, not an OS crash; faster).
-    #[arg(long, default_value = "full", value_parser = parse_sync)]
-    pub sync: SyncMode,
+    #[arg(long, value_enum, default_value_t = SyncArg::Full)]
+    pub sync: SyncArg,
     /// Run no studies in this process (API only): `kftune worker` processes on the same
     /// database do the work.
     #[arg(long)]
@@ -62,11 +62,21 @@ pub struct ServeArgs {
     pub log_format: super::LogFormat,
 }
 
-pub(crate) fn parse_sync(s: &str) -> Result<SyncMode, String> {
-    match s {
-        "full" => Ok(SyncMode::Full),
-        "normal" => Ok(SyncMode::Normal),
-        _ => Err(format!("expected full or normal, found {s:?}")),
+/// `--sync`: SQLite commit durability.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SyncArg {
+    /// An fsync per commit: a committed generation survives a power cut.
+    Full,
+    /// Survives a killed process, not an OS crash; faster.
+    Normal,
+}
+
+impl From<SyncArg> for SyncMode {
+    fn from(s: SyncArg) -> Self {
+        match s {
+            SyncArg::Full => SyncMode::Full,
+            SyncArg::Normal => SyncMode::Normal,
+        }
     }
 }
 
@@ -90,7 +100,7 @@ pub fn run(args: ServeArgs) -> anyhow::Result<ExitCode> {
     config.connections.max_connections = args.max_connections;
     config.connections.header_read_timeout = Duration::from_secs_f64(args.header_timeout_seconds);
     config.load_bundled = !args.no_bundled;
-    config.sync = args.sync;
+    config.sync = args.sync.into();
     config.run_jobs = !args.no_worker;
     config.timing = JobTiming::with_lease(Duration::from_secs_f64(args.lease_seconds));
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting tokio")?;

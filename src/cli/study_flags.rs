@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use optimizer::protocol::Protocol;
 use optimizer::study::{ConfigProblem, StudyConfig, StudyOverrides, Trim};
 
 /// `--config` and the protocol flags.
@@ -13,17 +14,16 @@ pub struct ProtocolFlags {
     /// A study configuration (JSON, the `config` object of a result); flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Discarded at each end of the trial: seconds (`2`) or a percentage of its duration (`10%`).
-    #[arg(long, value_name = "SECONDS|PERCENT%")]
+    #[arg(long, value_name = "SECONDS|PERCENT%", help = super::tune::with_default(
+        "Discarded at each end of the trial: seconds (`2`) or a percentage of its duration (`10%`)",
+        &format!("{} s", Protocol::default().trim_s)))]
     pub trim: Option<Trim>,
-    /// Start points per half.
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", help = super::tune::with_default("Start points per half", &Protocol::default().start_count.to_string()))]
     pub starts: Option<usize>,
-    /// Seconds between consecutive start points.
-    #[arg(long, value_name = "SECONDS")]
+    #[arg(long, value_name = "SECONDS", help = super::tune::with_default(
+        "Seconds between consecutive start points", &Protocol::default().start_spacing_s.to_string()))]
     pub spacing: Option<f64>,
-    /// Window length in seconds (default: the half minus the starts' spread).
-    #[arg(long, value_name = "SECONDS")]
+    #[arg(long, value_name = "SECONDS", help = super::tune::with_default("Window length in seconds", "the half minus the starts' spread"))]
     pub window: Option<f64>,
 }
 

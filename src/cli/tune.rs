@@ -18,48 +18,45 @@ pub struct TuneArgs {
     /// Trial directories (several make a multi-trial study with trials as subjects).
     #[arg(required = true)]
     pub trial_dirs: Vec<PathBuf>,
-    /// Filters to tune, comma separated: local, matricial, markovian, complementary,
-    /// complementary-pi, soft, local-rts, matricial-rts (RTS-smoothed, offline); or `all` for every filter the trials support (the baselines
-    /// gyro-only, accel-only and vqf are always reported).
-    #[arg(long, value_delimiter = ',', value_parser = parse_filter)]
+    #[arg(long, value_delimiter = ',', value_parser = filter_parser(), value_name = "FILTER,...", help = with_default(
+        "Filters to tune, comma separated (-rts: RTS-smoothed, offline), or `all` for every filter the trials support; the baselines gyro-only, accel-only and vqf are always reported",
+        &default_filters()))]
     pub filters: Option<Vec<FilterChoice>>,
-    /// Calibrations by name (file stem), comma separated; default all of the trial's.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', value_name = "NAME,...", help = with_default("Calibrations by name (file stem), comma separated", "all of the trial's"))]
     pub calibrations: Option<Vec<String>>,
-    /// GA population size.
-    #[arg(long)]
+    #[arg(long, value_name = "N", help = with_default("GA population size", &StudyConfig::default().ga.population.to_string()))]
     pub population: Option<usize>,
-    /// GA generations.
-    #[arg(long)]
+    #[arg(long, value_name = "N", help = with_default("GA generations", &StudyConfig::default().ga.generations.to_string()))]
     pub generations: Option<usize>,
-    /// The seed every random draw flows from.
-    #[arg(long)]
+    #[arg(long, value_name = "N", help = with_default("The seed every random draw flows from", &StudyConfig::default().seed.to_string()))]
     pub seed: Option<u64>,
-    /// Filter initialisation per window: cold (the paper's) or warm.
-    #[arg(long, value_parser = parse_init)]
-    pub init: Option<Initialisation>,
-    /// Unreliable accelerometers: skip their rows (default) or keep them with z = 0 (the
-    /// paper's pseudo-code).
-    #[arg(long, value_parser = parse_unreliable)]
-    pub unreliable: Option<Unreliable>,
+    #[arg(long, value_enum, help = with_default("Filter initialisation per window", &serde_name(&StudyConfig::default().initialisation)))]
+    pub init: Option<InitArg>,
+    #[arg(long, value_enum, help = with_default("What to do with the rows of an unreliable accelerometer", &serde_name(&StudyConfig::default().conventions.unreliable)))]
+    pub unreliable: Option<UnreliableArg>,
     /// Let the GA tune p_θ, the initial angle variance (`--tune-p-theta false` turns off a
     /// config file's `true`).
     #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
     pub tune_p_theta: Option<bool>,
-    /// The GA's fitness: `window` (the paper's: one GA run per optimisation window) or
-    /// `pooled` (one run per filter × calibration, fitness = mean RMSE over every
-    /// optimisation window of every trial).
-    #[arg(long, value_name = "window|pooled")]
-    pub objective: Option<Objective>,
-    /// GA runs per unit of work, each from a seed derived from --seed; the best training
-    /// fitness is kept and the spread between them reported.
-    #[arg(long, value_name = "K")]
+    #[arg(long, value_enum, help = with_default("The GA's fitness", &serde_name(&StudyConfig::default().objective)))]
+    pub objective: Option<ObjectiveArg>,
+    #[arg(long, value_name = "K", help = with_default(
+        "GA runs per unit of work, each from a seed derived from --seed; the best training fitness is kept and the spread between them reported",
+        &StudyConfig::default().restarts.to_string()))]
     pub restarts: Option<usize>,
     #[command(flatten)]
     pub protocol: ProtocolFlags,
     /// Write the whole result as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write every table as CSV into this directory (created if missing): results,
+    /// evaluations, baselines, parameters, convergence and statistics, the same files the
+    /// API serves with `?format=csv`.
+    #[arg(long, value_name = "DIR")]
+    pub csv: Option<PathBuf>,
+    /// Print Table 1 only (no progress bar, summary, verdict or ANOVA).
+    #[arg(long, short)]
+    pub quiet: bool,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -73,24 +70,55 @@ pub enum FilterChoice {
     One(FilterKind),
 }
 
-fn parse_filter(s: &str) -> Result<FilterChoice, String> {
-    if s == "all" { Ok(FilterChoice::All) } else { s.parse().map(FilterChoice::One) }
+/// `--filters`: every filter's name and `all`, listed in `--help`.
+fn filter_parser() -> impl clap::builder::TypedValueParser<Value = FilterChoice> {
+    use clap::builder::TypedValueParser;
+    let names = std::iter::once("all").chain(FilterKind::ALL.iter().map(|k| k.name()));
+    clap::builder::PossibleValuesParser::new(names).map(|s| match s.as_str() {
+        "all" => FilterChoice::All,
+        name => FilterChoice::One(name.parse().expect("a listed filter name parses")),
+    })
 }
 
-fn parse_init(s: &str) -> Result<Initialisation, String> {
-    match s {
-        "cold" => Ok(Initialisation::Cold),
-        "warm" => Ok(Initialisation::Warm),
-        _ => Err(format!("expected cold or warm, found {s:?}")),
-    }
+fn default_filters() -> String {
+    StudyConfig::default().filters.iter().map(|f| f.name()).collect::<Vec<_>>().join(",")
 }
 
-fn parse_unreliable(s: &str) -> Result<Unreliable, String> {
-    match s {
-        "skip" => Ok(Unreliable::Skip),
-        "zero" => Ok(Unreliable::Zero),
-        _ => Err(format!("expected skip or zero, found {s:?}")),
-    }
+/// The name a value serialises to (`cold`, `skip`, `window`): the flag value meaning it.
+fn serde_name<T: serde::Serialize>(value: &T) -> String {
+    serde_json::to_value(value).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default()
+}
+
+/// A flag's help with its default (the defaults of an absent `--config`).
+pub(crate) fn with_default(help: &str, default: &str) -> String {
+    format!("{help} [default: {default}]")
+}
+
+/// `--init`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum InitArg {
+    /// The paper's: every window starts from the filter's initial state.
+    Cold,
+    /// A window starts where the filter stood at its half's start.
+    Warm,
+}
+
+/// `--unreliable`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum UnreliableArg {
+    /// Skip their rows.
+    Skip,
+    /// Keep them with z = 0 (the paper's pseudo-code).
+    Zero,
+}
+
+/// `--objective`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ObjectiveArg {
+    /// The paper's: one GA run per optimisation window.
+    Window,
+    /// One run per filter × calibration, fitness = mean RMSE over every optimisation window of every trial.
+    Pooled,
 }
 
 impl TuneArgs {
@@ -109,10 +137,19 @@ impl TuneArgs {
             population: self.population,
             generations: self.generations,
             seed: self.seed,
-            initialisation: self.init,
-            unreliable: self.unreliable,
+            initialisation: self.init.map(|i| match i {
+                InitArg::Cold => Initialisation::Cold,
+                InitArg::Warm => Initialisation::Warm,
+            }),
+            unreliable: self.unreliable.map(|u| match u {
+                UnreliableArg::Skip => Unreliable::Skip,
+                UnreliableArg::Zero => Unreliable::Zero,
+            }),
             tune_p_theta: self.tune_p_theta,
-            objective: self.objective,
+            objective: self.objective.map(|o| match o {
+                ObjectiveArg::Window => Objective::Window,
+                ObjectiveArg::Pooled => Objective::Pooled,
+            }),
             restarts: self.restarts,
             ..self.protocol.overrides()
         }
@@ -159,7 +196,7 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     };
     let runs = study.ga_runs().len();
     let total = (runs * study.config.ga.generations) as u64;
-    let bar = ProgressBar::new(total);
+    let bar = if args.quiet { ProgressBar::hidden() } else { ProgressBar::new(total) };
     bar.set_style(
         ProgressStyle::with_template(
             "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} generations ({msg}) ETA {eta}",
@@ -180,7 +217,19 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     let elapsed = started.elapsed().as_secs_f64();
     let evaluations: usize = result.parameters.iter().map(|p| p.evaluations).sum::<usize>()
         + result.evaluations.len() / result.trials[0].segments.len();
-    print!("{}", result.table1.to_text());
+    print!("{}", super::tables::table1(&result.table1));
+    if let Some(dir) = &args.csv {
+        write_csv(dir, &result)?;
+    }
+    if args.quiet {
+        if let Some(path) = &args.json {
+            write_json(path, &result)?;
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    if let Some(dir) = &args.csv {
+        println!("wrote the tables as CSV to {}", dir.display());
+    }
     println!(
         "{} GA runs ({} filters × {} calibrations × {}{} × {} restarts), population {}, {} generations, seed {}, {} start",
         runs,
@@ -213,11 +262,26 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
     println!();
     print!("{}", result.statistics.to_text());
     if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&result)?;
-        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
+        write_json(path, &result)?;
         println!("wrote {}", path.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+fn write_json(path: &std::path::Path, result: &optimizer::study::StudyResult) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(result)?;
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Every table as CSV in `dir`, written by the service's own CSV writer.
+fn write_csv(dir: &std::path::Path, result: &optimizer::study::StudyResult) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let files = api::csv_files(serde_json::to_string(result)?).map_err(|e| anyhow::anyhow!(e))?;
+    for (name, bytes) in files {
+        let path = dir.join(name);
+        std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

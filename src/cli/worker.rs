@@ -8,7 +8,6 @@ use std::time::Duration;
 use anyhow::Context;
 use api::WorkerConfig;
 use api::jobs::JobTiming;
-use api::store::SyncMode;
 
 #[derive(clap::Args)]
 pub struct WorkerArgs {
@@ -22,8 +21,8 @@ pub struct WorkerArgs {
     #[arg(long, default_value_t = 30.0)]
     pub lease_seconds: f64,
     /// Commit durability of a SQLite database (`full` or `normal`), as for `kftune serve`.
-    #[arg(long, default_value = "full", value_parser = super::serve::parse_sync)]
-    pub sync: SyncMode,
+    #[arg(long, value_enum, default_value_t = super::serve::SyncArg::Full)]
+    pub sync: super::serve::SyncArg,
     /// This worker's stable identity (default: host name and working directory). A worker
     /// restarted with the same id takes back the study it held at once, instead of after
     /// the lease; two processes must never share one (a lock file refuses a second on the
@@ -86,7 +85,7 @@ pub fn run(args: WorkerArgs) -> anyhow::Result<ExitCode> {
             .threads
             .unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1))
             .max(1),
-        sync: args.sync,
+        sync: args.sync.into(),
         timing: JobTiming::with_lease(Duration::from_secs_f64(args.lease_seconds)),
         worker_id: Some(worker_id),
     };

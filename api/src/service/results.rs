@@ -125,6 +125,17 @@ pub(crate) struct StatisticsSettings {
     pub filters: Vec<FilterKind>,
 }
 
+/// Every CSV table of a result document as the API serves it, by file name: what
+/// `kftune tune --csv DIR` writes, so a download and the CLI's files are the same bytes.
+pub fn csv_files(json: String) -> Result<Vec<(&'static str, Vec<u8>)>, String> {
+    let parsed = ParsedResult::parse(json)?;
+    let parts = parsed.parts.as_ref().map_err(Clone::clone)?;
+    CsvTable::ALL
+        .iter()
+        .map(|&(name, table)| csv_table(parts, table).map(|bytes| (name, bytes)).map_err(|e| e.to_string()))
+        .collect()
+}
+
 /// The tables of a result that have a CSV form.
 #[derive(Clone, Copy, Debug)]
 pub(crate) enum CsvTable {
@@ -134,6 +145,18 @@ pub(crate) enum CsvTable {
     Parameters,
     Convergence,
     Statistics,
+}
+
+impl CsvTable {
+    /// Every table, with the file name `kftune tune --csv` gives it.
+    pub(crate) const ALL: [(&'static str, CsvTable); 6] = [
+        ("results.csv", CsvTable::Results),
+        ("evaluations.csv", CsvTable::Evaluations),
+        ("baselines.csv", CsvTable::Baselines),
+        ("parameters.csv", CsvTable::Parameters),
+        ("convergence.csv", CsvTable::Convergence),
+        ("statistics.csv", CsvTable::Statistics),
+    ];
 }
 
 /// One table of a result as CSV: tidy, one row per value, every row naming

@@ -102,80 +102,23 @@ impl Table1 {
         Self { columns, rows }
     }
 
-    /// A plain-text rendering, one block per group of methods so lines stay readable.
-    pub fn to_text(&self) -> String {
-        let mut out = String::new();
-        let methods: Vec<&str> = {
-            let mut m: Vec<&str> = Vec::new();
-            for c in &self.columns {
-                if !m.contains(&c.method.as_str()) {
-                    m.push(&c.method);
-                }
-            }
-            m
-        };
-        let kalman: Vec<&str> = methods
-            .iter()
-            .copied()
-            .filter(|m| ["local", "matricial", "markovian", "soft", "local-rts", "matricial-rts"].contains(m))
-            .collect();
-        let peers: Vec<&str> = methods.iter().copied().filter(|m| !kalman.contains(m)).collect();
-        for (title, block) in [("Kalman filters", kalman), ("Peer and baselines", peers)] {
-            if block.is_empty() {
-                continue;
-            }
-            let cols: Vec<usize> =
-                (0..self.columns.len()).filter(|&i| block.contains(&self.columns[i].method.as_str())).collect();
-            out.push_str(&format!(
-                "{title} — RMSE (deg), mean over validations; last row: fraction of steps using the accelerometer\n"
-            ));
-            let width = 8;
-            let label_w = self.rows.iter().map(|r| r.label.len()).max().unwrap_or(5).max(9);
-            // Header line 1: method names, spanning their calibrations.
-            let mut h1 = format!("{:label_w$}", "");
-            let mut h2 = format!("{:label_w$}", "");
-            let mut i = 0;
-            while i < cols.len() {
-                let m = &self.columns[cols[i]].method;
-                let span = cols[i..].iter().take_while(|&&c| &self.columns[c].method == m).count();
-                h1.push_str(&format!(" {:^w$}", m, w = span * (width + 1) - 1));
-                i += span;
-            }
-            for &c in &cols {
-                h2.push_str(&format!(" {:>width$}", self.columns[c].calibration));
-            }
-            out.push_str(&h1);
-            out.push('\n');
-            out.push_str(&h2);
-            out.push('\n');
-            for row in &self.rows {
-                let mut line = format!("{:label_w$}", row.label);
-                for &c in &cols {
-                    let v = row.cells[c].mean;
-                    line.push_str(&format!(
-                        " {:>width$}",
-                        if v.is_nan() { "-".to_string() } else { format!("{v:.2}") }
-                    ));
-                }
-                out.push_str(&line);
-                out.push('\n');
-            }
-            out.push('\n');
-        }
-        // Reference gaps: say how much of each segment was scored (the same for every column,
-        // since it depends on the reference and the windows only).
-        let partial: Vec<String> = self
-            .rows
+    /// The columns in two blocks, each in column order: the Kalman filters, then the
+    /// complementary peers and the baselines (`("kalman", …)`, `("peers", …)`; an empty block
+    /// is left out).
+    pub fn blocks(&self) -> Vec<(&'static str, Vec<usize>)> {
+        const KALMAN: [&str; 6] = ["local", "matricial", "markovian", "soft", "local-rts", "matricial-rts"];
+        let (kalman, peers): (Vec<usize>, Vec<usize>) =
+            (0..self.columns.len()).partition(|&i| KALMAN.contains(&self.columns[i].method.as_str()));
+        [("kalman", kalman), ("peers", peers)].into_iter().filter(|(_, b)| !b.is_empty()).collect()
+    }
+
+    /// With reference gaps, how much of each segment was scored (the same for every column:
+    /// it depends on the reference and the windows only), e.g. `thigh 97.5%`.
+    pub fn scored_fractions(&self) -> Vec<String> {
+        self.rows
             .iter()
             .filter_map(|r| r.cells.first().filter(|c| c.scored_fraction < 1.0).map(|c| (r, c)))
             .map(|(r, c)| format!("{} {:.1}%", r.label, 100.0 * c.scored_fraction))
-            .collect();
-        if !partial.is_empty() {
-            out.push_str(&format!(
-                "Reference gaps: RMSE over the samples with a reference only; scored: {}\n",
-                partial.join(", ")
-            ));
-        }
-        out
+            .collect()
     }
 }
