@@ -100,7 +100,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             8
         });
         let verdict = match target(kind) {
-            Some(t) => format!("target ≥ {t:.0}: {}", if batched >= t { "met" } else { "NOT met" }),
+            Some(t) => format!("target ≥ {t:.0}/s: {}", if batched >= t { "reached" } else { "below it" }),
             None => "no target".into(),
         };
         println!(
@@ -139,7 +139,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
             let evaluations: usize =
                 result.parameters.iter().map(|p| p.evaluations * per_candidate).sum::<usize>() + validations;
             println!(
-                "study (objective {}{}): {} GA runs (3 filters × {} calibrations{}, population {}, {} generations) + {validations} validations, {evaluations} window evaluations in {secs:.2} s on {} threads ({:.0} evaluations/s; SPEC §14/§16 target < 10 s: {})",
+                "study (objective {}{}): {} GA runs (3 filters × {} calibrations{}, population {}, {} generations) + {validations} validations, {evaluations} window evaluations in {secs:.2} s on {} threads ({:.0} evaluations/s; target under 10 s: {})",
                 objective.name(),
                 if i == 0 { ", the default" } else { ", the paper's" },
                 result.parameters.len(),
@@ -149,7 +149,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 full.config.ga.generations,
                 rayon::current_num_threads(),
                 evaluations as f64 / secs,
-                if secs < 10.0 { "met" } else { "NOT met" }
+                if secs < 10.0 { "reached" } else { "missed" }
             );
         }
     }
