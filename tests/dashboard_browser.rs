@@ -25,10 +25,10 @@ const CHROMIUM: &str = "/usr/bin/chromium";
 const GUARD_TOKEN: &str = "dashboard-test-token";
 
 /// The small study the views are checked on (and docs/dashboard.md shows): every Kalman
-/// filter, every calibration, a short GA.
+/// filter, every calibration, the paper's per-window objective (six starts to choose from), a short GA.
 fn study_body(trial: i64) -> Value {
     json!({"trials": [trial], "filters": ["local", "matricial", "markovian"], "calibrations": ["cal1", "cal2", "cal3", "cal4"],
-           "population": 20, "generations": 15, "seed": 3})
+           "population": 20, "generations": 15, "seed": 3, "objective": "window"})
 }
 
 fn root() -> PathBuf {

@@ -52,7 +52,7 @@ async fn a_study_survives_sigkill_and_matches_the_cli() {
         .arg("tune")
         .arg(bundled())
         .args(["--filters", "markovian,matricial", "--calibrations", "cal1,cal2,cal3,cal4"])
-        .args(["--population", "16", "--generations", "8", "--seed", "4", "--json"])
+        .args(["--population", "16", "--generations", "8", "--seed", "4", "--objective", "window", "--json"])
         .arg(&reference_path)
         .stdout(Stdio::null())
         .status()

@@ -310,7 +310,7 @@ async fn twenty_concurrent_submissions_and_two_studies() {
 async fn cancel_stops_a_running_study_and_a_queued_one() {
     let app = spawn_app().await;
     let trial = app.submit_bundled().await;
-    let big = json!({"trials": [trial], "filters": ["markovian"], "population": 30, "generations": 200, "seed": 1});
+    let big = json!({"trials": [trial], "filters": ["markovian"], "population": 30, "generations": 200, "seed": 1, "objective": "window"});
     let running = app.start_study(&big).await;
     // Once the first study is under way, its 24 runs fill all of the worker's claims (it has
     // 2 × 4), so a study queued now waits for a free one.

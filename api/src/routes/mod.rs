@@ -101,7 +101,9 @@ pub fn router(state: AppState) -> Router {
         .layer(TraceLayer::new_for_http().make_span_with(|request: &Request| {
             let id = request.extensions().get::<RequestId>().map(|r| r.0.as_str()).unwrap_or("");
             tracing::info_span!("request", method = %request.method(), path = %request.uri().path(), request_id = %id)
-        }))
+        })
+        // One access-log line per answered request at info (tower-http's default is debug).
+        .on_response(tower_http::trace::DefaultOnResponse::new().level(tracing::Level::INFO)))
         .layer(middleware::from_fn_with_state(state.clone(), json_errors))
         // gzip when the client accepts it; tower-http's default predicate leaves event
         // streams (they must flush each event), images and bodies under 32 bytes alone.
