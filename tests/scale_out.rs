@@ -249,7 +249,10 @@ async fn three_workers_survive_a_kill_mid_run_and_one_mid_assembly_and_match_sql
     let computed = computed_runs(&log);
     let twice: Vec<_> = computed.iter().filter(|(_, n)| **n > 1).collect();
     assert!(twice.is_empty(), "computed more than once: {twice:?}");
-    assert_eq!(computed.len(), 48 + 6, "every run computed once: {computed:?}");
+    // A run's line is logged just after its result is committed, so a worker killed between
+    // the two leaves a committed run without its line (one per killed worker at most); every
+    // run's status is checked below.
+    assert!((48 + 6 - 2..=48 + 6).contains(&computed.len()), "every run computed once: {computed:?}");
     let runs = get(&client, format!("{}/api/studies/{large}/runs", api.base)).await;
     let runs = runs.as_array().unwrap();
     assert!(runs.iter().all(|r| r["status"] == "done"));

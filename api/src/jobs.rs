@@ -734,14 +734,18 @@ impl RunContext {
                 return self.fail(format!("GA run {index} panicked: {msg}").into());
             }
         };
-        // Tests count these lines: no run may be computed to completion twice.
-        tracing::info!(study_id, run_index = index, worker = %self.claim.worker, "GA run computed");
         let json = match serde_json::to_string(&result) {
             Ok(j) => j,
             Err(e) => return self.fail(format!("serialising the result of GA run {index}: {e}").into()),
         };
         match self.block_on(self.store.finish_run(&self.claim, &json, now_ms())) {
-            Ok(Fenced::Written) => Computed::RunDone,
+            Ok(Fenced::Written) => {
+                // Tests count these lines: no run may be completed twice. Logged once the result
+                // is committed: a worker killed between computing and committing loses only
+                // that run in flight, which another worker then computes again.
+                tracing::info!(study_id, run_index = index, worker = %self.claim.worker, "GA run computed");
+                Computed::RunDone
+            }
             Ok(Fenced::LeaseLost) => {
                 self.control.stop(StopCause::LeaseLost);
                 Computed::Stopped
