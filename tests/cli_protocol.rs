@@ -31,8 +31,7 @@ fn simulate(dir: &Path, name: &str, seed: u64, duration: f64, joints: bool) -> P
 
 /// A small GA so the tests stay quick; the protocol flags are the point.
 // The paper's objective (one GA run per start), whose run and evaluation counts these tests check.
-const SMALL: [&str; 8] =
-    ["--population", "8", "--generations", "2", "--calibrations", "cal1", "--objective", "window"];
+const SMALL: [&str; 8] = ["--population", "8", "--generations", "2", "--calibrations", "cal1", "--objective", "window"];
 
 fn tune_json(dirs: &[&Path], extra: &[&str], json: &Path) -> (Output, Option<Value>) {
     let o = kftune().arg("tune").args(dirs).args(SMALL).args(extra).arg("--json").arg(json).output().unwrap();

@@ -17,10 +17,11 @@ use statrs::statistics::{Data, Median};
 
 fn main() {
     let seeds: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(5);
-    let objective: Objective = std::env::args().nth(2).map_or(Ok(StudyConfig::default().objective), |s| s.parse()).unwrap_or_else(|e| {
-        eprintln!("{e}");
-        std::process::exit(2)
-    });
+    let objective: Objective =
+        std::env::args().nth(2).map_or(Ok(StudyConfig::default().objective), |s| s.parse()).unwrap_or_else(|e| {
+            eprintln!("{e}");
+            std::process::exit(2)
+        });
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/bundled-walk");
     let trial = import_dir(&dir, &ImportOptions::default()).expect("the bundled trial imports");
     let ga_config = GaConfig::default();

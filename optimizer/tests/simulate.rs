@@ -222,7 +222,9 @@ fn gyro_error_model(sim: &SimulatedTrial, cal: &CalibrationFile, seg: &str, ax: 
         scale_tc: 2.0 * temperature / span + SE_BOUND * se(format!("gyroscope.gain_per_degc[{ax}][{ax}]")) / m,
         misalignment: (0..3)
             .filter(|&j| j != ax)
-            .map(|j| (SE_BOUND * se(format!("gyroscope.gain[{ax}][{j}]")) + main * g.gain[ax][j].abs()) / g.gain[j][j].abs())
+            .map(|j| {
+                (SE_BOUND * se(format!("gyroscope.gain[{ax}][{j}]")) + main * g.gain[ax][j].abs()) / g.gain[j][j].abs()
+            })
             .fold(0.0, f64::max),
         g_sensitivity: (0..3)
             .map(|j| SE_BOUND * se(format!("gyroscope.g_sensitivity[{ax}][{j}]")) * m)
@@ -244,7 +246,8 @@ fn every_trial_calibration_was_fitted_from_sessions_and_states_its_errors() {
             let model = &cal.imus[seg];
             // Each IMU's fit names its residuals and a standard error for every fitted part.
             assert!(p.residuals.keys().any(|k| k.starts_with(&format!("{seg}.static."))), "{path} {seg}");
-            for part in ["gyroscope.gain[0][0]", "gyroscope.bias[2]", "accelerometer.bias[1]", "gyroscope.bias_per_degc[0]"]
+            for part in
+                ["gyroscope.gain[0][0]", "gyroscope.bias[2]", "accelerometer.bias[1]", "gyroscope.bias_per_degc[0]"]
             {
                 assert!(p.standard_errors.contains_key(&format!("imus.{seg}.{part}")), "{path} {seg} {part}");
             }
@@ -272,7 +275,10 @@ fn each_fitted_calibration_is_within_its_model_of_error_of_the_true_sensors() {
     // is also off by the true scale's change between the wheel's rates and 150 deg/s.
     let sim = bundled();
     let exact = sim.exact_calibration();
-    println!("{:>5} {:>8} {:>10} {:>10} {:>12} {:>12}", "cal", "segment", "scale_%", "bound_%", "offset_dps", "bound_dps");
+    println!(
+        "{:>5} {:>8} {:>10} {:>10} {:>12} {:>12}",
+        "cal", "segment", "scale_%", "bound_%", "offset_dps", "bound_dps"
+    );
     for (path, cal) in &sim.calibrations {
         for (seg, name) in SEGMENTS.iter().enumerate() {
             let ts = &sim.true_sensors[seg];

@@ -200,7 +200,8 @@ fn the_rests_of_a_standing_trial_give_the_simulated_sensor_noise() {
     let sigma2_g = (sim.gyro_noise.density.powi(2) * fs / 2.0 + lsb_g * lsb_g / 12.0) / fs;
     let g = optimizer::STANDARD_GRAVITY;
     let lsb_a = g / sim.sensor.accel_counts_per_g;
-    let sigma2_a = (sim.accel_noise.density.powi(2) * fs / 2.0 + lsb_a * lsb_a / 12.0) / (g * g) * (180.0 / std::f64::consts::PI).powi(2);
+    let sigma2_a = (sim.accel_noise.density.powi(2) * fs / 2.0 + lsb_a * lsb_a / 12.0) / (g * g)
+        * (180.0 / std::f64::consts::PI).powi(2);
     let physics = study.physics();
     assert_eq!(physics.len(), 4);
     for p in &physics {
@@ -209,9 +210,17 @@ fn the_rests_of_a_standing_trial_give_the_simulated_sensor_noise() {
         // Four standard errors, plus 6 % for the calibration's gain errors (≤ 2–3 % per
         // axis, squared in a variance).
         let (g_est, g_se) = (p.sigma2_g.unwrap(), p.sigma2_g_rel_se.unwrap());
-        assert!((g_est / sigma2_g - 1.0).abs() < 4.0 * g_se + 0.06, "{}: σ²g {g_est:e} against {sigma2_g:e}", p.segment);
+        assert!(
+            (g_est / sigma2_g - 1.0).abs() < 4.0 * g_se + 0.06,
+            "{}: σ²g {g_est:e} against {sigma2_g:e}",
+            p.segment
+        );
         let (a_est, a_se) = (p.sigma2_a.unwrap(), p.sigma2_a_rel_se.unwrap());
-        assert!((a_est / sigma2_a - 1.0).abs() < 4.0 * a_se + 0.06, "{}: σ²a {a_est:e} against {sigma2_a:e}", p.segment);
+        assert!(
+            (a_est / sigma2_a - 1.0).abs() < 4.0 * a_se + 0.06,
+            "{}: σ²a {a_est:e} against {sigma2_a:e}",
+            p.segment
+        );
         assert!(p.zeta.unwrap() < optimizer::study::physics::REST_MAX_RHO);
         // The Allan deviation of white noise falls as 1/√τ at short τ.
         let (a1, a4) = (&p.allan[0], &p.allan[2]);

@@ -144,7 +144,11 @@ pub fn run(args: BenchArgs) -> anyhow::Result<ExitCode> {
                 if i == 0 { ", the default" } else { ", the paper's" },
                 result.parameters.len(),
                 full.calibrations().len(),
-                if objective == Objective::Pooled { format!(", {windows} windows pooled") } else { format!(" × {windows} starts") },
+                if objective == Objective::Pooled {
+                    format!(", {windows} windows pooled")
+                } else {
+                    format!(" × {windows} starts")
+                },
                 full.config.ga.population,
                 full.config.ga.generations,
                 rayon::current_num_threads(),

@@ -229,11 +229,11 @@ impl CalibrationPlan {
         temperature.temperatures_c = CHAMBER_C.to_vec();
         temperature.noise = noise;
         let equipment = format!(
-                "Complex protocol: six static poses and a rate turntable (rate accuracy ±{} %) at ±{} deg/s about \
+            "Complex protocol: six static poses and a rate turntable (rate accuracy ±{} %) at ±{} deg/s about \
                  each axis, {} s per stage, at 25 °C; 360° turntable turns in a heat chamber at 10, 25 and 40 °C \
                  for the temperature terms.",
-                accuracy * 100.0,
-                main.stage_rates_deg_s.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(", "),
+            accuracy * 100.0,
+            main.stage_rates_deg_s.iter().map(|r| r.to_string()).collect::<Vec<_>>().join(", "),
             main.stage_s
         );
         Self { group: "complex".into(), main, temperature, equipment }
@@ -280,7 +280,11 @@ pub fn fit_trial_calibration(
             .with_settings(&spec.settings());
             let fit = fit_session(&session, spec.protocol, &options).map_err(|problems| {
                 let listed: Vec<String> = problems.iter().map(|p| p.to_string()).collect();
-                format!("{name}, {seg}: the simulated {} session does not fit: {}", spec.protocol.name(), listed.join("; "))
+                format!(
+                    "{name}, {seg}: the simulated {} session does not fit: {}",
+                    spec.protocol.name(),
+                    listed.join("; ")
+                )
             })?;
             sessions.push((dir, session, spec));
             Ok(fit)
@@ -337,4 +341,3 @@ pub fn calibration_file(
         imus,
     }
 }
-

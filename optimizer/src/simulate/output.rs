@@ -5,7 +5,6 @@
 //! (optical rate, degrees); `truth.csv` (true angles at the IMU times, degrees, 6 decimals);
 //! `calibrations/cal1.json … cal4.json`. All streams share the IMU's clock origin.
 
-
 use super::SimulationConfig;
 use super::gait::{GaitTrajectory, JOINTS, SEGMENTS};
 use super::instruments;

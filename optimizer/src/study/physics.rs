@@ -267,9 +267,12 @@ fn estimate_for(name: &str, space: &FilterSpace, physics: &[Vec<&SegmentPhysics>
     let Some(i) = space.segments.iter().position(|s| s == segment) else {
         // The Markovian filter's one ζ gates the most reliable IMU: the widest rest gate.
         return (name == "zeta")
-            .then(|| physics.iter().filter_map(|e| median_of(e, |p| p.zeta)).fold(None, |m: Option<f64>, z| {
-                Some(m.map_or(z, |m| m.max(z)))
-            }))
+            .then(|| {
+                physics
+                    .iter()
+                    .filter_map(|e| median_of(e, |p| p.zeta))
+                    .fold(None, |m: Option<f64>, z| Some(m.map_or(z, |m| m.max(z))))
+            })
             .flatten();
     };
     let e = &physics[i];
@@ -333,7 +336,15 @@ pub fn to_text(physics: &[SegmentPhysics]) -> String {
     let _ = writeln!(
         s,
         "{:<22} {:<8} {:>6} {:>8} {:>18} {:>18} {:>8} {:>9} {:>10}",
-        "trial × calibration", "segment", "rests", "longest", "σ²g (deg²/s)", "σ²a (deg²)", "ζ (m/s²)", "bias °/s", "σ²bg"
+        "trial × calibration",
+        "segment",
+        "rests",
+        "longest",
+        "σ²g (deg²/s)",
+        "σ²a (deg²)",
+        "ζ (m/s²)",
+        "bias °/s",
+        "σ²bg"
     );
     let opt = |v: Option<f64>, se: Option<f64>| match (v, se) {
         (Some(v), Some(se)) => format!("{v:.2e} ±{:.0}%", 100.0 * se),
@@ -466,7 +477,8 @@ mod tests {
         }
         let rests = rest_stretches(&s, dt);
         assert_eq!(rests, [0..1000, 1500..3000]);
-        let p = &estimate(&FilterInputs { dt, config: Default::default(), segments: vec![s], joints: vec![] }, "t", "c")[0];
+        let p =
+            &estimate(&FilterInputs { dt, config: Default::default(), segments: vec![s], joints: vec![] }, "t", "c")[0];
         let se = p.sigma2_g_rel_se.unwrap();
         assert!((p.sigma2_g.unwrap() / (0.09 * dt) - 1.0).abs() < 4.0 * se, "{p:?}");
         assert!((p.sigma2_a.unwrap() / 0.01 - 1.0).abs() < 4.0 * p.sigma2_a_rel_se.unwrap(), "{p:?}");
@@ -490,7 +502,8 @@ mod tests {
             b += (k2 * dt).sqrt() * rng.normal();
             *r = 0.05 * rng.normal() + b.clamp(-4.0, 4.0);
         }
-        let p = &estimate(&FilterInputs { dt, config: Default::default(), segments: vec![s], joints: vec![] }, "t", "c")[0];
+        let p =
+            &estimate(&FilterInputs { dt, config: Default::default(), segments: vec![s], joints: vec![] }, "t", "c")[0];
         let est = p.sigma2_bg.expect("a 200 s rest resolves bias drift");
         // One walk's Allan variance at τ = 20 s rests on about ten clusters: within a factor of 3.
         assert!(est > k2 / 3.0 && est < 3.0 * k2, "{est}");
@@ -501,7 +514,11 @@ mod tests {
         let mut rng = SeededRng::new(2, 0);
         let mut s = still_segment(1000, 0.3, 0.1, &mut rng);
         s.rate_deg_s.iter_mut().enumerate().for_each(|(k, r)| *r += 80.0 * (k as f64 * 0.1).sin());
-        let p = &estimate(&FilterInputs { dt: 0.02, config: Default::default(), segments: vec![s], joints: vec![] }, "t", "c")[0];
+        let p = &estimate(
+            &FilterInputs { dt: 0.02, config: Default::default(), segments: vec![s], joints: vec![] },
+            "t",
+            "c",
+        )[0];
         assert_eq!((p.rest_stretches, p.sigma2_g, p.zeta), (0, None, None));
         assert!(p.notes[0].contains("no rest"), "{p:?}");
     }

@@ -106,8 +106,17 @@ impl Table1 {
     /// complementary peers and the baselines (`("kalman", …)`, `("peers", …)`; an empty block
     /// is left out).
     pub fn blocks(&self) -> Vec<(&'static str, Vec<usize>)> {
-        const KALMAN: [&str; 9] =
-            ["local", "matricial", "markovian", "soft", "lp-local", "local-rts", "matricial-rts", "soft-rts", "lp-local-rts"];
+        const KALMAN: [&str; 9] = [
+            "local",
+            "matricial",
+            "markovian",
+            "soft",
+            "lp-local",
+            "local-rts",
+            "matricial-rts",
+            "soft-rts",
+            "lp-local-rts",
+        ];
         let (kalman, peers): (Vec<usize>, Vec<usize>) =
             (0..self.columns.len()).partition(|&i| KALMAN.contains(&self.columns[i].method.as_str()));
         [("kalman", kalman), ("peers", peers)].into_iter().filter(|(_, b)| !b.is_empty()).collect()
