@@ -46,13 +46,23 @@ impl StudyEvent {
         format!("{g}-{r}-{s}")
     }
 
-    /// The sequence an id names, if it is one.
+    /// The sequence an id names, if it is one: two runs of 1–18 digits and a stage 0–2,
+    /// joined by `-` (the OpenAPI document declares the same pattern).
     pub fn parse_id(id: &str) -> Option<Sequence> {
-        let mut parts = id.trim().splitn(3, '-');
-        let g = parts.next()?.parse().ok()?;
-        let r = parts.next()?.parse().ok()?;
-        let s = parts.next()?.parse().ok()?;
-        Some((g, r, s))
+        let count = |part: &str| -> Option<i64> {
+            let digits = (1..=18).contains(&part.len()) && part.bytes().all(|b| b.is_ascii_digit());
+            digits.then(|| part.parse().ok()).flatten()
+        };
+        let mut parts = id.split('-');
+        let g = count(parts.next()?)?;
+        let r = count(parts.next()?)?;
+        let s = match parts.next()? {
+            "0" => 0,
+            "1" => 1,
+            "2" => 2,
+            _ => return None,
+        };
+        parts.next().is_none().then_some((g, r, s))
     }
 }
 
@@ -109,6 +119,23 @@ pub(crate) async fn relay(
         }
         for id in ids {
             crate::jobs::publish_study(store.as_ref(), &events, id, None).await;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::StudyEvent;
+
+    #[test]
+    fn an_event_id_is_parsed_back_and_nothing_else_is() {
+        for (g, r, s) in [(0, 0, 0), (3, 1, 2), (999_999_999_999_999_999, 42, 1)] {
+            assert_eq!(StudyEvent::parse_id(&format!("{g}-{r}-{s}")), Some((g, r, s)));
+        }
+        for text in
+            ["", "null", "1-2", "1-2-3", "1-2-1-4", "+1-2-1", "1--2-1", " 1-2-1", "1234567890123456789-0-0", "a-b-c"]
+        {
+            assert_eq!(StudyEvent::parse_id(text), None, "{text:?}");
         }
     }
 }

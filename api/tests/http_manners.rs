@@ -219,6 +219,28 @@ async fn events_have_ids_and_resume_after_the_last_one() {
         );
     }
 
+    // The OpenAPI document declares what an id looks like, so that a schema-driven client
+    // (or fuzzer) sends only ids this stream could have sent; every id sent matches it.
+    let doc: Value = get(&app, "/api/openapi.json", &[]).await.json().await.unwrap();
+    let header = doc["paths"]["/api/studies/{id}/events"]["get"]["parameters"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "Last-Event-ID")
+        .expect("Last-Event-ID is declared")
+        .clone();
+    assert_eq!(header["in"], "header");
+    assert_eq!(header["schema"]["pattern"], r"^(?:[0-9]{1,18}-[0-9]{1,18}-[0-2])?(?![\s\S])", "{header}");
+    let matches_pattern = |id: &str| {
+        let parts: Vec<&str> = id.split('-').collect();
+        parts.len() == 3
+            && parts[..2].iter().all(|p| (1..=18).contains(&p.len()) && p.bytes().all(|b| b.is_ascii_digit()))
+            && matches!(parts[2], "0" | "1" | "2")
+    };
+    for (id, _, _) in &all {
+        assert!(matches_pattern(id), "event id {id:?} does not match the declared pattern");
+    }
+
     // Reconnecting after an earlier event: only what is newer — here the final event.
     let (earlier, _, _) = &all[all.len() / 2];
     let resumed = sse(get(&app, &path, &[("last-event-id", &earlier.to_string())]).await, usize::MAX).await;
@@ -229,12 +251,17 @@ async fn events_have_ids_and_resume_after_the_last_one() {
     // After the final event there is nothing more: 204 stops an EventSource reconnecting.
     let last = all.last().unwrap().0.to_string();
     assert_eq!(get(&app, &path, &[("last-event-id", &last)]).await.status(), 204);
-    let (status, error) = {
-        let r = get(&app, &path, &[("last-event-id", "yesterday")]).await;
-        (r.status().as_u16(), r.json::<Value>().await.unwrap())
-    };
-    assert_eq!(status, 400);
-    assert!(error["error"]["message"].as_str().unwrap().contains("Last-Event-ID"), "{error}");
+    // An empty id is none (the SSE standard's reset): the whole stream again.
+    let again = sse(get(&app, &path, &[("last-event-id", "")]).await, usize::MAX).await;
+    assert_eq!(again.last().unwrap().1, "completed");
+    // What is not an id is refused, `null` included (the document's pattern rules these out,
+    // and a fuzzer checks the server agrees).
+    for bad in ["yesterday", "null", "1-2-3", "1-2-1-0"] {
+        let r = get(&app, &path, &[("last-event-id", bad)]).await;
+        let (status, error) = (r.status().as_u16(), r.json::<Value>().await.unwrap());
+        assert_eq!(status, 400, "{bad:?}");
+        assert!(error["error"]["message"].as_str().unwrap().contains("Last-Event-ID"), "{error}");
+    }
     app.shutdown().await;
 }
 

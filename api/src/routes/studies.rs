@@ -282,18 +282,39 @@ fn sse_event(event: &StudyEvent) -> Event {
     Event::default().event(name).id(event.id()).json_data(event).unwrap_or_else(|_| Event::default().event(name))
 }
 
+/// The events stream's request header, for the OpenAPI document only (the handler reads it
+/// with [`last_event_id`]). Declared as a non-nullable string that is not required: an
+/// `Option` header would be documented as nullable, and a schema-driven client would then send
+/// the text `null`. The pattern is exactly what [`StudyEvent::parse_id`] accepts of the ids
+/// this stream sends, or empty (the SSE standard's "no last event id"), so every value the
+/// document allows is one the handler takes. It ends
+/// in `(?![\s\S])` (end of input) rather than `$`: Python's `$`, which schema-driven
+/// generators such as hypothesis use, also matches before a final newline, and they would
+/// then send `1-2-1\n`.
+#[derive(utoipa::IntoParams)]
+#[into_params(parameter_in = Header)]
+#[allow(dead_code)]
+struct EventsResume {
+    /// The id of the last event received (`GENERATIONS-RUNS-STAGE`); only newer events are sent
+    #[param(rename = "Last-Event-ID", required = false, pattern = "^(?:[0-9]{1,18}-[0-9]{1,18}-[0-2])?(?![\\s\\S])")]
+    last_event_id: String,
+}
+
 /// The `Last-Event-ID` a reconnecting client sends: the id of the last event it received.
+/// Empty is the same as absent: in the SSE standard an empty last event id means none.
 fn last_event_id(headers: &HeaderMap) -> Result<Option<crate::events::Sequence>, ApiError> {
     let Some(value) = headers.get("last-event-id") else { return Ok(None) };
-    let text = value.to_str().unwrap_or("").trim();
+    let refuse = |found: &str| {
+        ApiError::BadRequest(format!(
+            "the Last-Event-ID header must be the id of an event this stream sent (GENERATIONS-RUNS-STAGE), found {found}"
+        ))
+    };
+    // Bytes that are not visible ASCII are no id (and not an empty one).
+    let text = value.to_str().map_err(|_| refuse("bytes that are not visible ASCII"))?.trim();
     if text.is_empty() {
         return Ok(None);
     }
-    StudyEvent::parse_id(text).map(Some).ok_or_else(|| {
-        ApiError::BadRequest(format!(
-            "the Last-Event-ID header must be the id of an event this stream sent (GENERATIONS-RUNS-STAGE), found {text:?}"
-        ))
-    })
+    StudyEvent::parse_id(text).map(Some).ok_or_else(|| refuse(&format!("{text:?}")))
 }
 
 /// Live progress as server-sent events: `progress` events (data: study id, state, progress)
@@ -302,8 +323,7 @@ fn last_event_id(headers: &HeaderMap) -> Result<Option<crate::events::Sequence>,
 /// with progress; a client reconnecting with `Last-Event-ID` gets only newer events, and 204
 /// (no more to come: an EventSource stops reconnecting) when it already has the final one.
 #[utoipa::path(get, path = "/api/studies/{id}/events", tag = "studies",
-    params(("id" = i64, Path, description = "Study id"),
-        ("Last-Event-ID" = Option<String>, Header, description = "The id of the last event received (`GENERATIONS-RUNS-STAGE`); only newer events are sent")),
+    params(("id" = i64, Path, description = "Study id"), EventsResume),
     responses((status = 200, description = "text/event-stream: each event's `data` is a StudyEvent as JSON, its `id` the progress sequence",
             content_type = "text/event-stream", body = super::openapi::StudyEventMessage),
         (status = 204, description = "The client already has the study's final event"),
