@@ -25,13 +25,7 @@ fn main() {
         let study = Study::new(vec![trial.clone()], config).expect("a valid study");
         let result = study.run_all(&|_| {}, &Cancellation::new()).expect("not cancelled");
         for (m, method) in methods.iter().enumerate() {
-            let rows: Vec<f64> = result
-                .results
-                .iter()
-                .filter(|r| &r.filter == method && r.segment == "mean")
-                .map(|r| r.rmse_deg_mean)
-                .collect();
-            table[m][slot] = rows.iter().sum::<f64>() / rows.len() as f64;
+            table[m][slot] = result.mean_validation_rmse(method).expect("every filter and baseline is in the study");
         }
     }
     let vqf = table[methods.iter().position(|m| m == "vqf").expect("vqf is a baseline")];

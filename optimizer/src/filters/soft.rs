@@ -9,7 +9,7 @@
 //! the accelerometer angle is off by the linear and centripetal accelerations of the segment,
 //! which show in ρ only in part (an acceleration perpendicular to gravity changes ‖a‖ little)
 //! and grow with the angular rate (centripetal ω²r, tangential ω̇r). A huge ρ₀ or ω₀ switches
-//! its term off, which the ablation (`examples/soft_ablation.rs`) uses to show what each buys.
+//! its term off, which the ablation (`examples/ablation.rs soft`) uses to show what each buys.
 //!
 //! Per segment: σ²g, σ²bg, τg, σ²a as in Local, ρ₀ (m/s²) and ω₀ (deg/s). Every step after
 //! the first predicts and updates, so the accelerometer-use fraction is 1. The arithmetic is

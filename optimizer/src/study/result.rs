@@ -163,6 +163,17 @@ pub struct StudyResult {
     pub notes: Vec<String>,
 }
 
+impl StudyResult {
+    /// A filter's or baseline's mean validation RMSE (deg): the mean over its calibrations
+    /// (and trials) of the segment-mean rows of `results`; `None` when the study has no such
+    /// method. The single figure the comparisons in docs/results.md quote.
+    pub fn mean_validation_rmse(&self, method: &str) -> Option<f64> {
+        let rows: Vec<f64> =
+            self.results.iter().filter(|r| r.filter == method && r.segment == "mean").map(|r| r.rmse_deg_mean).collect();
+        (!rows.is_empty()).then(|| rows.iter().sum::<f64>() / rows.len() as f64)
+    }
+}
+
 /// Mean and sample standard deviation (0 for a single value).
 /// The mean of fractions that are all 1 without reference gaps, kept exactly 1 then (a sum
 /// of ones divided by the count is 1 anyway; this says so).
