@@ -46,12 +46,8 @@ fn main() {
     let mut sums = vec![[0.0; 2]; filters.len()];
     let mut vqf = 0.0;
     for &seed in &seeds {
-        let config = |initialisation| StudyConfig {
-            filters: filters.clone(),
-            initialisation,
-            seed,
-            ..StudyConfig::default()
-        };
+        let config =
+            |initialisation| StudyConfig { filters: filters.clone(), initialisation, seed, ..StudyConfig::default() };
         let cold = Study::new(vec![trial.clone()], config(Initialisation::Cold)).expect("a valid study");
         let warm = Study::new(vec![trial.clone()], config(Initialisation::Warm)).expect("a valid study");
         let cancel = Cancellation::new();

@@ -3,9 +3,10 @@
 //! make trials the ANOVA's subjects; configuration problems name their field.
 
 use optimizer::filters::FilterKind;
+use optimizer::filters::{Run, evaluate};
 use optimizer::ga::{Cancellation, Control, GaConfig, GaState, NoObserver};
 use optimizer::simulate::{SimulationConfig, simulate};
-use optimizer::study::{Initialisation, Study, StudyConfig, StudyError};
+use optimizer::study::{Initialisation, Study, StudyConfig, StudyError, TuneInit};
 use optimizer::trial::Trial;
 use optimizer::trial::import::{ImportOptions, import_dir};
 
@@ -80,6 +81,63 @@ fn warm_runs_start_at_the_half_and_score_the_window() {
     let run = study.run_of(&w);
     assert_eq!((run.init, run.score_start, run.end), (w.half_start, w.start, w.end));
     assert!(run.init < run.score_start);
+}
+
+/// `tune_init = cold` on a warm study: the GA tunes exactly as the cold study does (same
+/// parameter sets, same training costs), and each tuned set is validated warm — checked by
+/// running the filter from the half's start directly.
+#[test]
+fn a_warm_study_tuned_cold_tunes_like_the_cold_study_and_validates_warm() {
+    let base = small(&[FilterKind::Local, FilterKind::Markovian], &["cal1"]);
+    let run = |config: StudyConfig| {
+        let study = Study::new(vec![bundled()], config).unwrap();
+        let result = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+        (study, result)
+    };
+    let (_, cold) = run(StudyConfig { initialisation: Initialisation::Cold, ..base.clone() });
+    let (study, crossed) =
+        run(StudyConfig { initialisation: Initialisation::Warm, tune_init: TuneInit::Cold, ..base.clone() });
+    let (_, warm) = run(StudyConfig { initialisation: Initialisation::Warm, tune_init: TuneInit::Same, ..base });
+    assert_eq!(crossed.parameters.len(), cold.parameters.len());
+    for (a, b) in crossed.parameters.iter().zip(&cold.parameters) {
+        assert_eq!(
+            (a.filter, a.start, &a.values, a.training_rmse_deg),
+            (b.filter, b.start, &b.values, b.training_rmse_deg)
+        );
+    }
+    // Tuned warm (`same`), the study finds other parameters (the switch does something).
+    assert!(crossed.parameters.iter().zip(&warm.parameters).any(|(a, b)| a.values != b.values));
+    // Validated warm: the run starts at the validation half's start, scored from the window.
+    let data = study.prepared(0, "cal1");
+    let layout = study.layout(0);
+    let mut checked = 0;
+    for p in &crossed.parameters {
+        for (v, w) in layout.validation.iter().enumerate() {
+            let warm_run = Run { init: w.half_start, score_start: w.start, end: w.end };
+            assert!(warm_run.init < warm_run.score_start || v == 0, "warm: run before scoring");
+            let direct = evaluate(data, &p.values, &study.config.conventions, warm_run);
+            for (s, score) in direct.segments.iter().enumerate() {
+                let record = crossed
+                    .evaluations
+                    .iter()
+                    .find(|e| {
+                        e.filter == p.filter
+                            && e.opt_start == p.start
+                            && e.val_start == v
+                            && e.segment == layout_segment(&study, s)
+                    })
+                    .expect("an evaluation per parameter set, validation start and segment");
+                assert!((record.rmse_deg - score.rmse_deg).abs() < 1e-12, "{} {} {v}", p.filter.name(), p.start);
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 2 * 6 * 6 * 4);
+    assert!(crossed.notes[0].contains("tuned on cold-started windows"), "{}", crossed.notes[0]);
+}
+
+fn layout_segment(study: &Study, s: usize) -> String {
+    study.trial_summary(0).segments[s].clone()
 }
 
 #[test]

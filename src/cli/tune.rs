@@ -8,7 +8,7 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use optimizer::filters::{FilterKind, Unreliable};
 use optimizer::ga::Cancellation;
-use optimizer::study::{Initialisation, Objective, Study, StudyConfig, StudyError, StudyOverrides};
+use optimizer::study::{Initialisation, Objective, Study, StudyConfig, StudyError, StudyOverrides, TuneInit};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
 use super::study_flags::{ProtocolFlags, problem_lines};
@@ -49,6 +49,10 @@ pub struct TuneArgs {
     /// off a config file's `true`. The estimates are printed either way.
     #[arg(long, num_args = 0..=1, default_missing_value = "true", value_name = "BOOL")]
     pub seed_from_data: Option<bool>,
+    #[arg(long, value_enum, help = with_default(
+        "The initialisation the GA tunes with: the study's own (--init) or cold, whatever --init says; validation always uses --init",
+        &serde_name(&StudyConfig::default().tune_init)))]
+    pub tune_init: Option<TuneInitArg>,
     #[command(flatten)]
     pub protocol: ProtocolFlags,
     /// Write the whole result as JSON here.
@@ -117,6 +121,15 @@ pub enum UnreliableArg {
     Zero,
 }
 
+/// `--tune-init`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TuneInitArg {
+    /// As `--init` (the paper's).
+    Same,
+    /// Cold-started training windows: for a warm study, six independent starts instead of one run.
+    Cold,
+}
+
 /// `--objective`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ObjectiveArg {
@@ -157,6 +170,10 @@ impl TuneArgs {
             }),
             restarts: self.restarts,
             seed_from_data: self.seed_from_data,
+            tune_init: self.tune_init.map(|t| match t {
+                TuneInitArg::Same => TuneInit::Same,
+                TuneInitArg::Cold => TuneInit::Cold,
+            }),
             ..self.protocol.overrides()
         }
     }
@@ -250,9 +267,10 @@ pub fn run(args: TuneArgs) -> anyhow::Result<ExitCode> {
         study.config.ga.population,
         study.config.ga.generations,
         study.config.seed,
-        match study.config.initialisation {
-            Initialisation::Cold => "cold",
-            Initialisation::Warm => "warm",
+        match (study.config.initialisation, study.config.tune_init) {
+            (Initialisation::Cold, _) => "cold",
+            (Initialisation::Warm, TuneInit::Same) => "warm",
+            (Initialisation::Warm, TuneInit::Cold) => "warm (tuned cold)",
         },
         if study.config.seed_from_data { ", seeded from the trial's rests" } else { "" }
     );
@@ -317,8 +335,19 @@ mod tests {
                 serde_json::json!({"trim": "10%", "starts": 3, "spacing": 0.5, "window": 6.0}),
             ),
             (
-                &["--trim", "2", "--filters", "local,matricial", "--tune-p-theta", "false", "--init", "warm"],
-                serde_json::json!({"trim": 2, "filters": ["local", "matricial"], "tune_p_theta": false, "initialisation": "warm"}),
+                &[
+                    "--trim",
+                    "2",
+                    "--filters",
+                    "local,matricial",
+                    "--tune-p-theta",
+                    "false",
+                    "--init",
+                    "warm",
+                    "--tune-init",
+                    "same",
+                ],
+                serde_json::json!({"trim": 2, "filters": ["local", "matricial"], "tune_p_theta": false, "initialisation": "warm", "tune_init": "same"}),
             ),
             (
                 &[

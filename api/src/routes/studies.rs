@@ -17,7 +17,7 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use optimizer::filters::{FilterKind, Unreliable};
 use optimizer::protocol::Protocol;
-use optimizer::study::{Initialisation, Objective, StudyConfig, StudyOverrides, Trim};
+use optimizer::study::{Initialisation, Objective, StudyConfig, StudyOverrides, Trim, TuneInit};
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
@@ -79,6 +79,10 @@ pub struct CreateStudyRequest {
     pub notes: Option<String>,
     /// Seed part of the GA's initial population from the trial's rests, as `--seed-from-data`.
     pub seed_from_data: Option<bool>,
+    /// `same` (tune with `initialisation`, the default) or `cold` (tune on cold-started
+    /// windows, validate with `initialisation`), as `--tune-init`.
+    #[schema(value_type = Option<String>)]
+    pub tune_init: Option<TuneInit>,
 }
 
 impl CreateStudyRequest {
@@ -102,6 +106,7 @@ impl CreateStudyRequest {
             objective: self.objective,
             restarts: self.restarts,
             seed_from_data: self.seed_from_data,
+            tune_init: self.tune_init,
         };
         overrides.applied_to(self.config.clone())
     }

@@ -56,6 +56,35 @@ impl std::str::FromStr for Objective {
     }
 }
 
+/// Which initialisation the GA's training windows use (SPEC §16). Validation always uses the
+/// study's `initialisation`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub enum TuneInit {
+    /// The study's own `initialisation`, for tuning as for validation (`--tune-init same`
+    /// reproduces warm studies from before this option).
+    Same,
+    /// Tune on cold-started windows, whatever the validation's initialisation — the default,
+    /// chosen by measurement, and for a cold study (the paper's) the same as `Same`. For a
+    /// warm study the six optimisation windows of a half are one filter run scored over
+    /// overlapping stretches (one start transient, one 20 s stretch to learn by heart); six
+    /// cold windows are six independent starts, and the parameters tuned on them validate
+    /// better warm, for every filter and seed measured (docs/results.md, "Do the verdicts
+    /// hold?").
+    #[default]
+    Cold,
+}
+
+impl TuneInit {
+    pub fn name(self) -> &'static str {
+        match self {
+            TuneInit::Same => "same",
+            TuneInit::Cold => "cold",
+        }
+    }
+}
+
 /// The most restarts (GA runs from derived seeds per unit of work) a study may ask for.
 pub const MAX_RESTARTS: usize = 64;
 
@@ -113,6 +142,8 @@ pub struct StudyConfig {
     /// Start a quarter of each GA run's initial population at what the trial's rests say
     /// about σ²g, σ²a, ζ (and σ²bg, κ where estimable): `study::physics`.
     pub seed_from_data: bool,
+    /// The initialisation of the GA's training windows: the study's own (`same`) or `cold`.
+    pub tune_init: TuneInit,
 }
 
 impl Default for StudyConfig {
@@ -132,6 +163,7 @@ impl Default for StudyConfig {
             objective: Objective::Pooled,
             restarts: 1,
             seed_from_data: false,
+            tune_init: TuneInit::Cold,
         }
     }
 }

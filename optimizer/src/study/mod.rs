@@ -24,7 +24,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 pub use config::{
-    CalibrationFactor, ConfigProblem, Initialisation, MAX_RESTARTS, Objective, StatisticsConfig, StudyConfig,
+    CalibrationFactor, ConfigProblem, Initialisation, MAX_RESTARTS, Objective, StatisticsConfig, StudyConfig, TuneInit,
 };
 pub use overrides::{StudyOverrides, Trim};
 pub use result::{
@@ -445,9 +445,21 @@ impl Study {
         &self.prepared[&(trial, calibration.to_string())]
     }
 
-    /// The run (samples to initialise at, score from and end at) of `window`.
+    /// The run (samples to initialise at, score from and end at) of `window`, as validated.
     pub fn run_of(&self, window: &Window) -> Run {
-        match self.config.initialisation {
+        Self::run_with(self.config.initialisation, window)
+    }
+
+    /// The run of an optimisation window as the GA tunes on it (`tune_init`).
+    pub fn training_run_of(&self, window: &Window) -> Run {
+        match self.config.tune_init {
+            TuneInit::Same => self.run_of(window),
+            TuneInit::Cold => Self::run_with(Initialisation::Cold, window),
+        }
+    }
+
+    fn run_with(initialisation: Initialisation, window: &Window) -> Run {
+        match initialisation {
             Initialisation::Cold => Run::cold(window.start, window.end),
             Initialisation::Warm => Run { init: window.half_start, score_start: window.start, end: window.end },
         }
@@ -514,12 +526,12 @@ impl Study {
             (0..self.trials.len())
                 .flat_map(|t| {
                     let data = self.prepared(t, &spec.calibration);
-                    self.layouts[t].optimisation.iter().map(move |w| (data, self.run_of(w)))
+                    self.layouts[t].optimisation.iter().map(move |w| (data, self.training_run_of(w)))
                 })
                 .collect()
         } else {
             let window = self.layouts[spec.trial].optimisation[spec.start];
-            vec![(self.prepared(spec.trial, &spec.calibration), self.run_of(&window))]
+            vec![(self.prepared(spec.trial, &spec.calibration), self.training_run_of(&window))]
         }
     }
 

@@ -7,7 +7,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use super::config::{Initialisation, Objective, StudyConfig};
+use super::config::{Initialisation, Objective, StudyConfig, TuneInit};
 use crate::filters::{FilterKind, Unreliable};
 use crate::protocol::Protocol;
 
@@ -90,6 +90,8 @@ pub struct StudyOverrides {
     pub restarts: Option<usize>,
     /// Seed part of the GA's initial population from the trial's rests (SPEC §16).
     pub seed_from_data: Option<bool>,
+    /// The initialisation the GA tunes with: the study's own or cold (SPEC §16).
+    pub tune_init: Option<TuneInit>,
 }
 
 impl StudyOverrides {
@@ -148,6 +150,9 @@ impl StudyOverrides {
         }
         if let Some(d) = self.seed_from_data {
             config.seed_from_data = d;
+        }
+        if let Some(t) = self.tune_init {
+            config.tune_init = t;
         }
     }
 

@@ -168,8 +168,12 @@ impl StudyResult {
     /// (and trials) of the segment-mean rows of `results`; `None` when the study has no such
     /// method. The single figure the comparisons in docs/results.md quote.
     pub fn mean_validation_rmse(&self, method: &str) -> Option<f64> {
-        let rows: Vec<f64> =
-            self.results.iter().filter(|r| r.filter == method && r.segment == "mean").map(|r| r.rmse_deg_mean).collect();
+        let rows: Vec<f64> = self
+            .results
+            .iter()
+            .filter(|r| r.filter == method && r.segment == "mean")
+            .map(|r| r.rmse_deg_mean)
+            .collect();
         (!rows.is_empty()).then(|| rows.iter().sum::<f64>() / rows.len() as f64)
     }
 }
@@ -379,8 +383,12 @@ fn aggregate(per_method: &PerMethod, segments: &[String]) -> Vec<ResultRow> {
 
 /// The notes of the result: the conventions used, and the parameters tuned onto a bound.
 fn notes(study: &Study, parameters: &[ParameterSet]) -> Vec<String> {
+    let tuned = match (study.config.tune_init, study.config.initialisation) {
+        (super::TuneInit::Cold, super::Initialisation::Warm) => "; tuned on cold-started windows (tune_init cold)",
+        _ => "",
+    };
     let mut notes = vec![format!(
-        "Initialisation: {}. Conventions: gating {}, gyro integration trapezoidal, initial gyro angle {:?}, P0 = diag({}, {}), unreliable accelerometers: {:?}.",
+        "Initialisation: {}{tuned}. Conventions: gating {}, gyro integration trapezoidal, initial gyro angle {:?}, P0 = diag({}, {}), unreliable accelerometers: {:?}.",
         match study.config.initialisation {
             super::Initialisation::Cold => "cold (a fresh filter at each window start, as in the paper)",
             super::Initialisation::Warm =>

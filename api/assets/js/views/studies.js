@@ -190,6 +190,8 @@ function newStudyForm(trials, ctx, onCreated) {
         if (objective) body.objective = objective;
         const restarts = String(data.get("restarts") || "").trim();
         if (restarts) body.restarts = Number(restarts);
+        const tuneInit = String(data.get("tune_init") || "");
+        if (tuneInit) body.tune_init = tuneInit;
         const seeded = String(data.get("seed_from_data") || "");
         if (seeded) body.seed_from_data = seeded === "on";
         const trim = String(data.get("trim") || "").trim();
@@ -223,6 +225,8 @@ function newStudyForm(trials, ctx, onCreated) {
     h("label", {}, "Initialisation", h("select", { name: "initialisation" }, h("option", { value: "cold" }, "cold (paper)"), h("option", { value: "warm" }, "warm"))),
     h("label", { title: "window: one GA run per optimisation window (the paper's); pooled: one per filter × calibration, fitted to every window" }, "Objective",
       h("select", { name: "objective" }, h("option", { value: "" }, "default"), h("option", { value: "window" }, "window (paper)"), h("option", { value: "pooled" }, "pooled"))),
+    h("label", { title: "the initialisation the GA tunes with: the study's own, or cold-started windows whatever the validation's (for warm studies)" }, "Tune with",
+      h("select", { name: "tune_init" }, h("option", { value: "" }, "default"), h("option", { value: "same" }, "same initialisation"), h("option", { value: "cold" }, "cold windows"))),
     optional("restarts", "GA runs per unit of work from derived seeds; the best training fitness is kept", "1", { type: "number", min: 1, max: 64, step: 1 }),
     h("label", { title: "start a quarter of each GA run's population at what the trial's rests say about the sensor noise" }, "Data seeding",
       h("select", { name: "seed_from_data" }, h("option", { value: "" }, "default"), h("option", { value: "on" }, "on"), h("option", { value: "off" }, "off"))),

@@ -137,7 +137,7 @@ function protocolText(config) {
   if (p.start_count !== undefined) parts.push(`${p.start_count} starts per half`);
   if (p.start_spacing_s !== undefined) parts.push(`spacing ${p.start_spacing_s} s`);
   if (p.window_s !== undefined && p.window_s !== null) parts.push(`window ${p.window_s} s`);
-  parts.push(`${config.initialisation || "cold"} initialisation`);
+  parts.push(`${config.initialisation || "cold"} initialisation${config.tune_init === "cold" && config.initialisation === "warm" ? " (tuned on cold windows)" : ""}`);
   parts.push(`objective ${config.objective || "window"}, ${config.restarts || 1} restart(s)${config.seed_from_data ? ", seeded from the rests" : ""}`);
   return parts.join(", ");
 }
