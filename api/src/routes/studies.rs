@@ -11,7 +11,8 @@ use std::convert::Infallible;
 
 use axum::Json;
 use axum::body::Bytes;
-use axum::extract::{FromRequest, Path, Query, Request, State};
+use axum::extract::{FromRequest, FromRequestParts, Path, Query, Request, State};
+use axum::http::request::Parts;
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -348,13 +349,8 @@ pub async fn events(
     params(("id" = i64, Path, description = "Study id")),
     responses((status = 200, description = "StudyResult", body = optimizer::study::StudyResult), (status = 404, body = ErrorBody),
         (status = 409, description = "Not completed", body = ErrorBody)))]
-pub async fn result(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    headers: HeaderMap,
-) -> Result<Response, ApiError> {
-    let part = results::part(&state, parse_id(&id, "study")?, PartKind::Document).await?;
-    Ok(conditional(&headers, part, "application/json"))
+pub async fn result(State(state): State<AppState>, request: PartRequest<AnyQuery>) -> Result<Response, ApiError> {
+    Ok(request.render(Format::Json, results::part(&state, request.id, PartKind::Document).await?))
 }
 
 /// Cache-Control of a completed study's result parts: they never change while the study
@@ -402,26 +398,56 @@ pub struct FormatQuery {
     pub format: Option<Format>,
 }
 
+impl Format {
+    /// The part of a result this form asks for: the top-level `fields` as JSON, or `table` as CSV.
+    fn part(self, fields: &'static [&'static str], table: CsvTable) -> PartKind {
+        match self {
+            Format::Json => PartKind::Fields(fields),
+            Format::Csv => PartKind::Csv(table),
+        }
+    }
+
+    fn content_type(self) -> &'static str {
+        match self {
+            Format::Json => "application/json",
+            Format::Csv => "text/csv; charset=utf-8",
+        }
+    }
+}
+
 type QueryResult<T> = Result<Query<T>, axum::extract::rejection::QueryRejection>;
 
-/// `fields` of the stored result as JSON, or `table` as CSV.
-async fn part(
-    state: &AppState,
-    id: &str,
-    headers: &HeaderMap,
-    format: Option<Format>,
-    fields: &'static [&'static str],
-    table: CsvTable,
-) -> Result<Response, ApiError> {
-    let id = parse_id(id, "study")?;
-    Ok(match format.unwrap_or_default() {
-        Format::Json => {
-            conditional(headers, results::part(state, id, PartKind::Fields(fields)).await?, "application/json")
-        }
-        Format::Csv => {
-            conditional(headers, results::part(state, id, PartKind::Csv(table)).await?, "text/csv; charset=utf-8")
-        }
-    })
+/// The query of an endpoint that declares none: anything is ignored.
+#[derive(Debug, Default, Deserialize)]
+pub struct AnyQuery {}
+
+/// A request for a part of a study's result, parsed as every such handler parses it: the
+/// query (400 naming the parameter that does not parse), then the study id (404), with the
+/// headers kept for the conditional answer ([`PartRequest::render`]).
+pub struct PartRequest<Q> {
+    id: i64,
+    query: Q,
+    headers: HeaderMap,
+}
+
+impl<S: Send + Sync, Q: serde::de::DeserializeOwned> FromRequestParts<S> for PartRequest<Q> {
+    type Rejection = Response;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Response> {
+        let Path(id) = Path::<String>::from_request_parts(parts, state).await.map_err(IntoResponse::into_response)?;
+        let Query(query) = Query::<Q>::from_request_parts(parts, state)
+            .await
+            .map_err(|e| ApiError::BadRequest(e.body_text()).into_response())?;
+        let id = parse_id(&id, "study").map_err(IntoResponse::into_response)?;
+        Ok(Self { id, query, headers: parts.headers.clone() })
+    }
+}
+
+impl<Q> PartRequest<Q> {
+    /// The answer with `part` in `format`, conditional on the request's `If-None-Match`.
+    fn render(&self, format: Format, part: ResultPart) -> Response {
+        conditional(&self.headers, part, format.content_type())
+    }
 }
 
 /// Tuned parameters: `{parameters: [ParameterSet]}` (filter, calibration, start,
@@ -434,12 +460,11 @@ async fn part(
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn parameters(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    headers: HeaderMap,
-    query: QueryResult<FormatQuery>,
+    request: PartRequest<FormatQuery>,
 ) -> Result<Response, ApiError> {
-    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, &headers, q.format, &["parameters"], CsvTable::Parameters).await
+    let format = request.query.format.unwrap_or_default();
+    let kind = format.part(&["parameters"], CsvTable::Parameters);
+    Ok(request.render(format, results::part(&state, request.id, kind).await?))
 }
 
 /// Which table `GET /api/studies/{id}/results?format=csv` returns.
@@ -469,21 +494,16 @@ pub struct ResultsQuery {
     responses((status = 200, description = "JSON, or CSV with `?format=csv`",
             content((super::openapi::ResultsPart = "application/json"), (String = "text/csv"))),
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
-pub async fn results(
-    State(state): State<AppState>,
-    Path(id): Path<String>,
-    headers: HeaderMap,
-    query: QueryResult<ResultsQuery>,
-) -> Result<Response, ApiError> {
-    let Query(query) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
+pub async fn results(State(state): State<AppState>, request: PartRequest<ResultsQuery>) -> Result<Response, ApiError> {
     // `table` picks the CSV table; the JSON answer has them all.
-    let format = query.format.unwrap_or_default();
-    let table = match query.table.unwrap_or(ResultsTable::Results) {
+    let format = request.query.format.unwrap_or_default();
+    let table = match request.query.table.unwrap_or(ResultsTable::Results) {
         ResultsTable::Results => CsvTable::Results,
         ResultsTable::Evaluations => CsvTable::Evaluations,
         ResultsTable::Baselines => CsvTable::Baselines,
     };
-    part(&state, &id, &headers, Some(format), &["results", "table1"], table).await
+    let kind = format.part(&["results", "table1"], table);
+    Ok(request.render(format, results::part(&state, request.id, kind).await?))
 }
 
 /// Every validation evaluation: `{evaluations: [EvaluationRecord], baselines: [BaselineRecord]}`
@@ -496,12 +516,11 @@ pub async fn results(
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn evaluations(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    headers: HeaderMap,
-    query: QueryResult<FormatQuery>,
+    request: PartRequest<FormatQuery>,
 ) -> Result<Response, ApiError> {
-    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, &headers, q.format, &["evaluations", "baselines"], CsvTable::Evaluations).await
+    let format = request.query.format.unwrap_or_default();
+    let kind = format.part(&["evaluations", "baselines"], CsvTable::Evaluations);
+    Ok(request.render(format, results::part(&state, request.id, kind).await?))
 }
 
 /// The repeated-measures ANOVA: `{statistics: StudyStatistics}` — or, with `?format=csv`, the
@@ -514,12 +533,11 @@ pub async fn evaluations(
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn statistics(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    headers: HeaderMap,
-    query: QueryResult<FormatQuery>,
+    request: PartRequest<FormatQuery>,
 ) -> Result<Response, ApiError> {
-    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, &headers, q.format, &["statistics"], CsvTable::Statistics).await
+    let format = request.query.format.unwrap_or_default();
+    let kind = format.part(&["statistics"], CsvTable::Statistics);
+    Ok(request.render(format, results::part(&state, request.id, kind).await?))
 }
 
 /// GA convergence (best and mean cost per generation of every run): `{convergence: [...]}` —
@@ -531,12 +549,11 @@ pub async fn statistics(
         (status = 400, body = ErrorBody), (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn convergence(
     State(state): State<AppState>,
-    Path(id): Path<String>,
-    headers: HeaderMap,
-    query: QueryResult<FormatQuery>,
+    request: PartRequest<FormatQuery>,
 ) -> Result<Response, ApiError> {
-    let Query(q) = query.map_err(|e| ApiError::BadRequest(e.body_text()))?;
-    part(&state, &id, &headers, q.format, &["convergence"], CsvTable::Convergence).await
+    let format = request.query.format.unwrap_or_default();
+    let kind = format.part(&["convergence"], CsvTable::Convergence);
+    Ok(request.render(format, results::part(&state, request.id, kind).await?))
 }
 
 /// Which window a trace covers.
