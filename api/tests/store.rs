@@ -74,6 +74,8 @@ on_both_backends!(
     the_study_with_fewest_runs_in_flight_is_served_first,
     an_assembly_is_claimed_once_and_only_after_every_run,
     a_study_keeps_its_name_and_notes,
+    lists_come_a_page_at_a_time_with_the_whole_count,
+    parameter_rows_are_filtered_and_paged_in_the_store,
 );
 
 async fn store_with_study(backend: Backend, runs: i64) -> Option<(Fresh, i64, i64)> {
@@ -198,10 +200,18 @@ async fn runs_are_claimed_one_by_one_and_every_write_is_fenced(backend: Backend)
     assert_eq!(study.progress.generations_done, 20);
     assert_eq!(store.study_result(id).await.unwrap().as_deref(), Some("{\"ok\":true}"));
     assert!(store.claim_work("w3", 99_000, lease).await.unwrap().is_none(), "a finished study leaves the queue");
-    let found = store.parameters(&ParameterQuery { filter: Some("local".into()), ..Default::default() }).await.unwrap();
+    let found = store
+        .parameters(&ParameterQuery { filter: Some("local".into()), ..Default::default() }, Page::ALL)
+        .await
+        .unwrap()
+        .items;
     assert_eq!(found.len(), 1);
-    let none =
-        store.parameters(&ParameterQuery { calibration: Some("cal2".into()), ..Default::default() }).await.unwrap();
+    let none = store
+        .parameters(&ParameterQuery { calibration: Some("cal2".into()), ..Default::default() }, Page::ALL)
+        .await
+        .unwrap();
+    assert_eq!(none.total, 0);
+    let none = none.items;
     assert!(none.is_empty());
 }
 
@@ -261,7 +271,7 @@ async fn cancel_and_delete(backend: Backend) {
         .await
         .unwrap();
     assert!(matches!(outcome, CreateStudyOutcome::UnknownTrial { position: 1, id: 42 }));
-    assert_eq!(store.list_studies().await.unwrap().len(), 1);
+    assert_eq!(store.list_studies(Page::ALL).await.unwrap().items.len(), 1);
 }
 
 async fn the_bundled_marker_inserts_once(backend: Backend) {
@@ -274,7 +284,7 @@ async fn the_bundled_marker_inserts_once(backend: Backend) {
     };
     assert!(store.insert_trial_once("k", new()).await.unwrap().is_some());
     assert!(store.insert_trial_once("k", new()).await.unwrap().is_none());
-    assert_eq!(store.list_trials().await.unwrap().len(), 1);
+    assert_eq!(store.list_trials(Page::ALL).await.unwrap().items.len(), 1);
 }
 
 async fn a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease(backend: Backend) {
@@ -336,7 +346,7 @@ async fn writes_work_again_after_a_transient_write_failure_on_sqlite() {
         store.insert_trial(small_trial(&format!("after {i}"))).await.unwrap_or_else(|e| panic!("write {i}: {e}"));
     }
     store.probe_write().await.unwrap();
-    assert_eq!(store.list_trials().await.unwrap().len(), 25);
+    assert_eq!(store.list_trials(Page::ALL).await.unwrap().items.len(), 25);
 }
 
 async fn a_retried_claim_is_claimable_after_its_delay_with_its_count(backend: Backend) {
@@ -499,9 +509,112 @@ async fn a_study_keeps_its_name_and_notes(backend: Backend) {
     assert_eq!((after.name, after.notes), (text.name.clone(), text.notes.clone()));
     assert_eq!(after.updated_at, 5_000);
     assert_eq!(after.state, before.state, "the text changes nothing else");
-    let listed = store.list_studies().await.unwrap();
+    let listed = store.list_studies(Page::ALL).await.unwrap().items;
     assert_eq!(listed[0].name, text.name);
     let cleared = store.set_study_text(id, &StudyText::default(), 6_000).await.unwrap().unwrap();
     assert_eq!((cleared.name, cleared.notes), (None, None));
     assert!(store.set_study_text(id + 1, &text, 6_000).await.unwrap().is_none());
+}
+
+/// The ids of `all` that the page `(limit, offset)` holds, counted independently of the store.
+fn expected_page(all: &[i64], limit: usize, offset: usize) -> Vec<i64> {
+    all.iter().copied().skip(offset).take(limit).collect()
+}
+
+async fn lists_come_a_page_at_a_time_with_the_whole_count(backend: Backend) {
+    let Some(store) = fresh(backend, "lists_come_a_page_at_a_time").await else { return };
+    let empty = store.list_trials(Page { limit: 3, offset: 0 }).await.unwrap();
+    assert_eq!((empty.items.len(), empty.total), (0, 0));
+    let mut trials = Vec::new();
+    for i in 0..7 {
+        trials.push(store.insert_trial(small_trial(&format!("t{i}"))).await.unwrap().id);
+    }
+    // One deleted from the middle: the list is by id, not by position.
+    assert!(matches!(store.delete_trial(trials[2]).await.unwrap(), DeleteTrialOutcome::Deleted));
+    trials.remove(2);
+    let mut studies = Vec::new();
+    for &trial in &trials {
+        studies.push(add_study(&*store, trial, 1).await);
+    }
+    for (limit, offset) in [(1, 0), (2, 0), (2, 2), (4, 3), (10, 0), (3, 5), (3, 6), (5, 100)] {
+        let page = Page { limit, offset };
+        let t = store.list_trials(page).await.unwrap();
+        let ids: Vec<i64> = t.items.iter().map(|r| r.id).collect();
+        assert_eq!((ids, t.total), (expected_page(&trials, limit, offset), trials.len()), "trials {page:?}");
+        let s = store.list_studies(page).await.unwrap();
+        let ids: Vec<i64> = s.items.iter().map(|r| r.id).collect();
+        assert_eq!((ids, s.total), (expected_page(&studies, limit, offset), studies.len()), "studies {page:?}");
+        assert!(s.items.iter().all(|r| r.trial_ids.len() == 1), "a listed study has its trials");
+    }
+    // Consecutive pages cover the list once, in order.
+    let mut seen = Vec::new();
+    for i in 0.. {
+        let page = store.list_studies(Page { limit: 4, offset: 4 * i }).await.unwrap();
+        if page.items.is_empty() {
+            break;
+        }
+        seen.extend(page.items.iter().map(|r| r.id));
+    }
+    assert_eq!(seen, studies);
+    let all = store.list_studies(Page::ALL).await.unwrap();
+    assert_eq!((all.items.len(), all.total), (studies.len(), studies.len()));
+}
+
+async fn parameter_rows_are_filtered_and_paged_in_the_store(backend: Backend) {
+    let Some((store, trial, id)) = store_with_study(backend, 6).await else { return };
+    // Six runs over two filters and calibrations, on a trial with segments thigh and shank.
+    let lease = 1_000;
+    for _ in 0..6 {
+        let c = claim(&*store, "w", 1_000, lease).await;
+        assert_eq!(store.finish_run(&c.claim, "{}", 1_100).await.unwrap(), Fenced::Written);
+    }
+    let asm = claim(&*store, "w", 1_200, lease).await;
+    let row = |run: i64| ParameterRow {
+        study_id: id,
+        run_index: run,
+        trial_id: trial,
+        trial_name: "t".into(),
+        filter: if run % 2 == 0 { "local" } else { "matricial" }.into(),
+        calibration: if run < 3 { "cal1" } else { "cal2" }.into(),
+        start_point: run,
+        training_rmse_deg: run as f64,
+        segments: if run == 5 { vec!["thigh".into()] } else { vec!["thigh".into(), "shank".into()] },
+        parameter_set: serde_json::json!({"values": {"run": run}}),
+    };
+    // Stored out of order: the list is by run all the same.
+    let rows = vec![row(3), row(0), row(5), row(1), row(4), row(2)];
+    let end = JobEnd::Completed { result_json: "{}".into(), parameter_sets: rows };
+    assert_eq!(store.end_job(&asm.claim, end, 1_300).await.unwrap(), Fenced::Written);
+
+    let runs = |query: ParameterQuery, page: Page| {
+        let store = &store;
+        async move {
+            let found = store.parameters(&query, page).await.unwrap();
+            (found.items.iter().map(|r| r.run_index).collect::<Vec<i64>>(), found.total)
+        }
+    };
+    let all = ParameterQuery::default();
+    assert_eq!(runs(all.clone(), Page::ALL).await, (vec![0, 1, 2, 3, 4, 5], 6));
+    assert_eq!(runs(all.clone(), Page { limit: 2, offset: 1 }).await, (vec![1, 2], 6));
+    assert_eq!(runs(all.clone(), Page { limit: 2, offset: 5 }).await, (vec![5], 6));
+    assert_eq!(runs(all.clone(), Page { limit: 2, offset: 9 }).await, (vec![], 6), "past the end: still counted");
+    let local = ParameterQuery { filter: Some("local".into()), ..Default::default() };
+    assert_eq!(runs(local.clone(), Page::ALL).await, (vec![0, 2, 4], 3));
+    assert_eq!(runs(local, Page { limit: 1, offset: 1 }).await, (vec![2], 3));
+    let cal2_matricial =
+        ParameterQuery { filter: Some("matricial".into()), calibration: Some("cal2".into()), ..Default::default() };
+    assert_eq!(runs(cal2_matricial, Page::ALL).await, (vec![3, 5], 2));
+    let shank = ParameterQuery { segment: Some("shank".into()), ..Default::default() };
+    assert_eq!(runs(shank.clone(), Page::ALL).await, (vec![0, 1, 2, 3, 4], 5), "run 5's trial has no shank");
+    assert_eq!(runs(shank, Page { limit: 3, offset: 3 }).await, (vec![3, 4], 5));
+    // A segment name is matched whole, not as a part of the stored JSON text.
+    let part = ParameterQuery { segment: Some("sha".into()), ..Default::default() };
+    assert_eq!(runs(part, Page::ALL).await, (vec![], 0));
+    let by_ids = ParameterQuery { study_id: Some(id), trial_id: Some(trial), ..Default::default() };
+    assert_eq!(runs(by_ids, Page { limit: 10, offset: 4 }).await, (vec![4, 5], 6));
+    let other = ParameterQuery { study_id: Some(id + 1), ..Default::default() };
+    assert_eq!(runs(other, Page::ALL).await, (vec![], 0));
+    let found = store.parameters(&ParameterQuery::default(), Page { limit: 1, offset: 5 }).await.unwrap();
+    assert_eq!(found.items[0].parameter_set, serde_json::json!({"values": {"run": 5}}), "documents come back whole");
+    assert_eq!(found.items[0].segments, vec!["thigh".to_string()]);
 }

@@ -8,6 +8,7 @@ use serde_json::Value;
 
 use crate::error::{ApiError, ErrorBody};
 use crate::server::AppState;
+use crate::service::parameters;
 use crate::store::ParameterQuery;
 
 /// Filters (all optional).
@@ -55,24 +56,6 @@ pub struct TunedParameters {
     pub at_bounds: Vec<String>,
 }
 
-/// The part of `values` about one segment (index `i`): its entry of `segments`, with the
-/// filter-wide fields kept beside it.
-fn segment_values(values: &Value, i: usize) -> Value {
-    let mut out = serde_json::Map::new();
-    if let Value::Object(map) = values {
-        for (k, v) in map {
-            if k == "segments" {
-                if let Some(Value::Object(seg)) = v.get(i) {
-                    out.extend(seg.clone());
-                }
-            } else {
-                out.insert(k.clone(), v.clone());
-            }
-        }
-    }
-    Value::Object(out)
-}
-
 /// Tuned parameters across completed studies.
 #[utoipa::path(get, path = "/api/parameters", tag = "parameters",
     params(ParametersQuery),
@@ -85,40 +68,12 @@ pub async fn list(
 ) -> Result<Response, ApiError> {
     let q = super::list_query(query)?;
     let page = super::page(q.limit, q.offset)?;
-    let rows = state
-        .store
-        .parameters(&ParameterQuery {
-            filter: q.filter.map(|f| f.name().to_string()),
-            calibration: q.calibration.clone(),
-            trial_id: q.trial,
-            study_id: q.study,
-        })
-        .await?;
-    let mut out = Vec::new();
-    for row in rows {
-        let values = row.parameter_set.get("values").cloned().unwrap_or(Value::Null);
-        let at_bounds: Vec<String> =
-            row.parameter_set.get("at_bounds").and_then(|v| serde_json::from_value(v.clone()).ok()).unwrap_or_default();
-        let (segment, values) = match &q.segment {
-            None => (None, values),
-            Some(s) => match row.segments.iter().position(|n| n == s) {
-                Some(i) => (Some(s.clone()), segment_values(&values, i)),
-                // This study's trial has no such segment: not a match.
-                None => continue,
-            },
-        };
-        out.push(TunedParameters {
-            study_id: row.study_id,
-            trial_id: row.trial_id,
-            trial: row.trial_name,
-            filter: row.filter,
-            calibration: row.calibration,
-            start: row.start_point,
-            training_rmse_deg: row.training_rmse_deg,
-            segment,
-            values,
-            at_bounds,
-        });
-    }
-    Ok(super::paged(page.of(out)))
+    let matching = ParameterQuery {
+        filter: q.filter.map(|f| f.name().to_string()),
+        calibration: q.calibration,
+        trial_id: q.trial,
+        study_id: q.study,
+        segment: q.segment,
+    };
+    Ok(super::paged(parameters::list(&state, matching, page).await?))
 }

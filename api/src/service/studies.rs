@@ -105,7 +105,7 @@ pub(crate) async fn create(
 
 /// Page `page` of the list, oldest first.
 pub(crate) async fn list(state: &AppState, page: super::Page) -> Result<super::Paged<StudyRecord>, ApiError> {
-    Ok(page.of(state.store.list_studies().await?))
+    Ok(state.store.list_studies(page).await?)
 }
 
 pub(crate) async fn get(state: &AppState, id: i64) -> Result<StudyRecord, ApiError> {

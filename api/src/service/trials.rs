@@ -84,7 +84,7 @@ pub(crate) async fn create(state: &AppState, submission: Submission) -> Result<T
 
 /// Page `page` of the list, oldest first.
 pub(crate) async fn list(state: &AppState, page: super::Page) -> Result<super::Paged<TrialRecord>, ApiError> {
-    Ok(page.of(state.store.list_trials().await?))
+    Ok(state.store.list_trials(page).await?)
 }
 
 pub(crate) async fn get(state: &AppState, id: i64) -> Result<TrialRecord, ApiError> {

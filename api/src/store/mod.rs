@@ -394,6 +394,8 @@ pub struct ParameterQuery {
     pub calibration: Option<String>,
     pub trial_id: Option<i64>,
     pub study_id: Option<i64>,
+    /// Only rows whose trial has this segment.
+    pub segment: Option<String>,
 }
 
 /// One GA run's state after one of its generations, saved under the run's claim.
@@ -402,6 +404,123 @@ pub struct GenerationSave {
     pub claim: Claim,
     pub generation: i64,
     pub ga_state_json: String,
+}
+
+/// A page of a list: at most `limit` items, from the `offset`-th (0-based), in the list's
+/// order (each list's order is total — by unique keys — so consecutive pages cover it once).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Page {
+    pub limit: usize,
+    pub offset: usize,
+}
+
+impl Page {
+    /// The whole list.
+    pub const ALL: Page = Page { limit: usize::MAX, offset: 0 };
+
+    /// `LIMIT`, as SQL takes it (a limit beyond `i64::MAX` is no limit).
+    fn sql_limit(self) -> i64 {
+        i64::try_from(self.limit).unwrap_or(i64::MAX)
+    }
+
+    /// `OFFSET`, as SQL takes it.
+    fn sql_offset(self) -> i64 {
+        i64::try_from(self.offset).unwrap_or(i64::MAX)
+    }
+}
+
+/// One page of a list and the length of the whole list.
+#[derive(Debug)]
+pub struct Paged<T> {
+    pub items: Vec<T>,
+    pub total: usize,
+}
+
+/// A page from the rows of one statement that selected the page (`LIMIT`/`OFFSET`) and, in
+/// the column `total`, the length of the whole list (a scalar `COUNT(*)` subquery, so the
+/// two agree). An empty page has no row to carry the total: `count_apart` counts it then.
+async fn paged<R, T>(
+    rows: Vec<R>,
+    record: impl Fn(&R) -> StoreResult<T>,
+    count_apart: impl std::future::Future<Output = Result<i64, sqlx::Error>>,
+) -> StoreResult<Paged<T>>
+where
+    R: sqlx::Row,
+    for<'a> &'a str: sqlx::ColumnIndex<R>,
+    for<'r> i64: sqlx::Decode<'r, R::Database> + sqlx::Type<R::Database>,
+{
+    let total = match rows.first() {
+        Some(row) => row.try_get::<i64, _>("total")?,
+        None => count_apart.await?,
+    };
+    let items = rows.iter().map(record).collect::<StoreResult<Vec<T>>>()?;
+    let total = usize::try_from(total).map_err(|_| StoreError::Corrupt(format!("a list of {total} items")))?;
+    Ok(Paged { items, total })
+}
+
+/// The page of parameter rows of either backend: `page_sql` selects the page (the filters
+/// bound as parameters 1 to 5 — filter, calibration, trial, study, segment — then limit and
+/// offset, with the match count as `total`), `count_sql` counts the matches (filters only)
+/// for an empty page.
+async fn matching_parameters<DB>(
+    pool: &sqlx::Pool<DB>,
+    page_sql: &str,
+    count_sql: &str,
+    query: &ParameterQuery,
+    page: Page,
+) -> StoreResult<Paged<ParameterRow>>
+where
+    DB: sqlx::Database,
+    for<'q> DB::Arguments<'q>: sqlx::IntoArguments<'q, DB>,
+    for<'c> &'c sqlx::Pool<DB>: sqlx::Executor<'c, Database = DB>,
+    for<'q> Option<String>: sqlx::Encode<'q, DB> + sqlx::Type<DB>,
+    for<'q> Option<i64>: sqlx::Encode<'q, DB> + sqlx::Type<DB>,
+    for<'q> i64: sqlx::Encode<'q, DB> + sqlx::Type<DB>,
+    for<'r> i64: sqlx::Decode<'r, DB>,
+    for<'r> f64: sqlx::Decode<'r, DB> + sqlx::Type<DB>,
+    for<'r> String: sqlx::Decode<'r, DB> + sqlx::Type<DB>,
+    for<'a> &'a str: sqlx::ColumnIndex<DB::Row>,
+    usize: sqlx::ColumnIndex<DB::Row>,
+{
+    let bound = |sql| {
+        sqlx::query::<DB>(sql)
+            .bind(query.filter.clone())
+            .bind(query.calibration.clone())
+            .bind(query.trial_id)
+            .bind(query.study_id)
+            .bind(query.segment.clone())
+    };
+    let rows = bound(page_sql).bind(page.sql_limit()).bind(page.sql_offset()).fetch_all(pool).await?;
+    let count = async { sqlx::Row::try_get::<i64, _>(&bound(count_sql).fetch_one(pool).await?, 0) };
+    paged(rows, parameter_row, count).await
+}
+
+/// A `parameter_sets` row, read the same way from either backend.
+fn parameter_row<R>(row: &R) -> StoreResult<ParameterRow>
+where
+    R: sqlx::Row,
+    for<'a> &'a str: sqlx::ColumnIndex<R>,
+    for<'r> i64: sqlx::Decode<'r, R::Database> + sqlx::Type<R::Database>,
+    for<'r> f64: sqlx::Decode<'r, R::Database> + sqlx::Type<R::Database>,
+    for<'r> String: sqlx::Decode<'r, R::Database> + sqlx::Type<R::Database>,
+{
+    let json = |column: &str, what: &str| -> StoreResult<Value> {
+        serde_json::from_str(&row.try_get::<String, _>(column)?)
+            .map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
+    };
+    Ok(ParameterRow {
+        study_id: row.try_get("study_id")?,
+        run_index: row.try_get("run_index")?,
+        trial_id: row.try_get("trial_id")?,
+        trial_name: row.try_get("trial_name")?,
+        filter: row.try_get("filter")?,
+        calibration: row.try_get("calibration")?,
+        start_point: row.try_get("start_point")?,
+        training_rmse_deg: row.try_get("training_rmse_deg")?,
+        segments: serde_json::from_value(json("segments", "segment names")?)
+            .map_err(|e| StoreError::Corrupt(format!("segment names: {e}")))?,
+        parameter_set: json("parameter_set", "parameter set")?,
+    })
 }
 
 /// The service's storage.
@@ -419,7 +538,8 @@ pub trait Store: Send + Sync + 'static {
     /// transaction (so the bundled trial is loaded once per database, even if two processes
     /// start together, and not again after a user deleted it).
     async fn insert_trial_once(&self, once_key: &str, trial: NewTrial) -> StoreResult<Option<TrialRecord>>;
-    async fn list_trials(&self) -> StoreResult<Vec<TrialRecord>>;
+    /// Page `page` of the trials, oldest (lowest id) first, and how many there are.
+    async fn list_trials(&self, page: Page) -> StoreResult<Paged<TrialRecord>>;
     async fn get_trial(&self, id: i64) -> StoreResult<Option<TrialRecord>>;
     /// The stored `Trial` JSON.
     async fn trial_data(&self, id: i64) -> StoreResult<Option<String>>;
@@ -428,7 +548,8 @@ pub trait Store: Send + Sync + 'static {
     /// Insert a queued study, its GA runs and its job, in one transaction that also checks
     /// that every trial still exists.
     async fn create_study(&self, study: NewStudy) -> StoreResult<CreateStudyOutcome>;
-    async fn list_studies(&self) -> StoreResult<Vec<StudyRecord>>;
+    /// Page `page` of the studies, oldest (lowest id) first, and how many there are.
+    async fn list_studies(&self, page: Page) -> StoreResult<Paged<StudyRecord>>;
     async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>>;
     /// Replace a study's name and notes; the updated record, or None when there is no such study.
     async fn set_study_text(&self, id: i64, text: &StudyText, now_ms: i64) -> StoreResult<Option<StudyRecord>>;
@@ -490,5 +611,6 @@ pub trait Store: Send + Sync + 'static {
         Ok(None)
     }
 
-    async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>>;
+    /// Page `page` of the parameter rows `query` matches, by study then GA run, and how many match.
+    async fn parameters(&self, query: &ParameterQuery, page: Page) -> StoreResult<Paged<ParameterRow>>;
 }

@@ -331,13 +331,16 @@ impl Store for SqliteStore {
         Ok(Some(TrialRecord { id, name: trial.name, source: trial.source, created_at: now, summary: trial.summary }))
     }
 
-    async fn list_trials(&self) -> StoreResult<Vec<TrialRecord>> {
-        sqlx::query("SELECT id, name, source, created_at, summary FROM trials ORDER BY id")
-            .fetch_all(&self.pool)
-            .await?
-            .iter()
-            .map(trial_record)
-            .collect()
+    async fn list_trials(&self, page: Page) -> StoreResult<Paged<TrialRecord>> {
+        let rows = sqlx::query(
+            "SELECT id, name, source, created_at, summary, (SELECT COUNT(*) FROM trials) AS total \
+             FROM trials ORDER BY id LIMIT ? OFFSET ?",
+        )
+        .bind(page.sql_limit())
+        .bind(page.sql_offset())
+        .fetch_all(&self.pool)
+        .await?;
+        paged(rows, trial_record, sqlx::query_scalar("SELECT COUNT(*) FROM trials").fetch_one(&self.pool)).await
     }
 
     async fn get_trial(&self, id: i64) -> StoreResult<Option<TrialRecord>> {
@@ -428,9 +431,12 @@ impl Store for SqliteStore {
         Ok(CreateStudyOutcome::Created(record))
     }
 
-    async fn list_studies(&self) -> StoreResult<Vec<StudyRecord>> {
-        let sql = format!("SELECT {STUDY_COLUMNS} FROM studies s ORDER BY s.id");
-        sqlx::query(&sql).fetch_all(&self.pool).await?.iter().map(study_record).collect()
+    async fn list_studies(&self, page: Page) -> StoreResult<Paged<StudyRecord>> {
+        let sql = format!(
+            "SELECT {STUDY_COLUMNS}, (SELECT COUNT(*) FROM studies) AS total FROM studies s ORDER BY s.id LIMIT ? OFFSET ?"
+        );
+        let rows = sqlx::query(&sql).bind(page.sql_limit()).bind(page.sql_offset()).fetch_all(&self.pool).await?;
+        paged(rows, study_record, sqlx::query_scalar("SELECT COUNT(*) FROM studies").fetch_one(&self.pool)).await
     }
 
     async fn get_study(&self, id: i64) -> StoreResult<Option<StudyRecord>> {
@@ -722,36 +728,18 @@ impl Store for SqliteStore {
         Ok(idle)
     }
 
-    async fn parameters(&self, query: &ParameterQuery) -> StoreResult<Vec<ParameterRow>> {
-        let rows = sqlx::query(
-            "SELECT study_id, run_index, trial_id, trial_name, filter, calibration, start_point, training_rmse_deg, \
-             segments, parameter_set FROM parameter_sets \
+    async fn parameters(&self, query: &ParameterQuery, page: Page) -> StoreResult<Paged<ParameterRow>> {
+        // The filters as ?1 … ?5 (bound in this order by `matching_parameters`), then the page.
+        const MATCHING: &str = "FROM parameter_sets \
              WHERE (?1 IS NULL OR filter = ?1) AND (?2 IS NULL OR calibration = ?2) AND (?3 IS NULL OR trial_id = ?3) \
                AND (?4 IS NULL OR study_id = ?4) \
-             ORDER BY study_id, run_index",
-        )
-        .bind(&query.filter)
-        .bind(&query.calibration)
-        .bind(query.trial_id)
-        .bind(query.study_id)
-        .fetch_all(&self.pool)
-        .await?;
-        rows.iter()
-            .map(|row| {
-                Ok(ParameterRow {
-                    study_id: row.try_get("study_id")?,
-                    run_index: row.try_get("run_index")?,
-                    trial_id: row.try_get("trial_id")?,
-                    trial_name: row.try_get("trial_name")?,
-                    filter: row.try_get("filter")?,
-                    calibration: row.try_get("calibration")?,
-                    start_point: row.try_get("start_point")?,
-                    training_rmse_deg: row.try_get("training_rmse_deg")?,
-                    segments: serde_json::from_str(&row.try_get::<String, _>("segments")?)
-                        .map_err(|e| StoreError::Corrupt(format!("segment names: {e}")))?,
-                    parameter_set: parse_json(&row.try_get::<String, _>("parameter_set")?, "parameter set")?,
-                })
-            })
-            .collect()
+               AND (?5 IS NULL OR EXISTS (SELECT 1 FROM json_each(segments) WHERE json_each.value = ?5))";
+        let page_sql = format!(
+            "SELECT study_id, run_index, trial_id, trial_name, filter, calibration, start_point, training_rmse_deg, \
+             segments, parameter_set, (SELECT COUNT(*) {MATCHING}) AS total {MATCHING} \
+             ORDER BY study_id, run_index LIMIT ?6 OFFSET ?7"
+        );
+        let count_sql = format!("SELECT COUNT(*) {MATCHING}");
+        matching_parameters(&self.pool, &page_sql, &count_sql, query, page).await
     }
 }
