@@ -2,7 +2,7 @@
 
 use comfy_table::presets::UTF8_BORDERS_ONLY;
 use comfy_table::{Cell, CellAlignment, ContentArrangement, Table};
-use optimizer::study::table::Table1;
+use optimizer::study::table::{Block, Table1};
 
 /// A table with the CLI's look: borders only, columns as wide as their content.
 pub fn table(header: Vec<Cell>) -> Table {
@@ -16,7 +16,10 @@ pub fn table(header: Vec<Cell>) -> Table {
 pub fn table1(t: &Table1) -> String {
     let mut out = String::new();
     for (block, columns) in t.blocks() {
-        let title = if block == "kalman" { "Kalman filters" } else { "Peer and baselines" };
+        let title = match block {
+            Block::Kalman => "Kalman filters",
+            Block::Peers => "Peer and baselines",
+        };
         out.push_str(&format!(
             "{title} — RMSE (deg), mean over validations; last row: fraction of steps using the accelerometer\n"
         ));

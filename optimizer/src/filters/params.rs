@@ -86,8 +86,22 @@ impl FilterKind {
         self != FilterKind::Markovian || (joints > 0 && segments <= super::kernels::MARKOVIAN_MAX_SEGMENTS)
     }
 
+    /// Whether the filter is a Kalman filter (it has a covariance, and so a tunable initial
+    /// p_θ) rather than a complementary peer. Exhaustive, without a wildcard, so that a new
+    /// filter has to be placed here (and so in Table 1's blocks) to compile.
     pub fn is_kalman(self) -> bool {
-        !matches!(self, FilterKind::Complementary | FilterKind::ComplementaryPi)
+        match self {
+            FilterKind::Local
+            | FilterKind::Matricial
+            | FilterKind::Markovian
+            | FilterKind::Soft
+            | FilterKind::LpLocal
+            | FilterKind::LocalRts
+            | FilterKind::MatricialRts
+            | FilterKind::SoftRts
+            | FilterKind::LpLocalRts => true,
+            FilterKind::Complementary | FilterKind::ComplementaryPi => false,
+        }
     }
 
     /// Whether the filter is a Rauch–Tung–Striebel smoother (offline: not causal).

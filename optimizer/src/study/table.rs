@@ -40,6 +40,25 @@ pub struct Row {
     pub cells: Vec<Cell>,
 }
 
+/// The blocks Table 1 is shown in: the Kalman filters, and their peers (the complementary
+/// filters and the baselines).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Block {
+    Kalman,
+    Peers,
+}
+
+impl Block {
+    /// The block of a column's method: a filter's follows [`FilterKind::is_kalman`]; a
+    /// baseline (or any other method) is a peer.
+    pub fn of_method(method: &str) -> Block {
+        match method.parse::<FilterKind>() {
+            Ok(kind) if kind.is_kalman() => Block::Kalman,
+            _ => Block::Peers,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Table1 {
@@ -103,23 +122,12 @@ impl Table1 {
     }
 
     /// The columns in two blocks, each in column order: the Kalman filters, then the
-    /// complementary peers and the baselines (`("kalman", …)`, `("peers", …)`; an empty block
-    /// is left out).
-    pub fn blocks(&self) -> Vec<(&'static str, Vec<usize>)> {
-        const KALMAN: [&str; 9] = [
-            "local",
-            "matricial",
-            "markovian",
-            "soft",
-            "lp-local",
-            "local-rts",
-            "matricial-rts",
-            "soft-rts",
-            "lp-local-rts",
-        ];
+    /// complementary peers and the baselines (an empty block is left out). Each column's
+    /// block is its method's ([`Block::of_method`]), so a new filter lands in one by itself.
+    pub fn blocks(&self) -> Vec<(Block, Vec<usize>)> {
         let (kalman, peers): (Vec<usize>, Vec<usize>) =
-            (0..self.columns.len()).partition(|&i| KALMAN.contains(&self.columns[i].method.as_str()));
-        [("kalman", kalman), ("peers", peers)].into_iter().filter(|(_, b)| !b.is_empty()).collect()
+            (0..self.columns.len()).partition(|&i| Block::of_method(&self.columns[i].method) == Block::Kalman);
+        [(Block::Kalman, kalman), (Block::Peers, peers)].into_iter().filter(|(_, b)| !b.is_empty()).collect()
     }
 
     /// With reference gaps, how much of each segment was scored (the same for every column:
@@ -130,5 +138,51 @@ impl Table1 {
             .filter_map(|r| r.cells.first().filter(|c| c.scored_fraction < 1.0).map(|c| (r, c)))
             .map(|(r, c)| format!("{} {:.1}%", r.label, 100.0 * c.scored_fraction))
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Block, Table1};
+    use crate::filters::{Baseline, FilterKind};
+
+    /// A Table 1 with a column for every filter and baseline.
+    fn every_method() -> Table1 {
+        Table1::from_results(&[], &["trunk".to_string()], &["cal1".to_string()], &FilterKind::ALL, &[])
+    }
+
+    #[test]
+    fn every_filter_and_baseline_is_in_exactly_one_block() {
+        let t = every_method();
+        let blocks = t.blocks();
+        let methods = FilterKind::ALL.iter().map(|k| k.name()).chain(Baseline::ALL.iter().map(|b| b.name()));
+        for method in methods {
+            let holding: Vec<Block> = blocks
+                .iter()
+                .filter(|(_, columns)| columns.iter().any(|&c| t.columns[c].method == method))
+                .map(|(block, _)| *block)
+                .collect();
+            assert_eq!(holding.len(), 1, "{method} is in the blocks {holding:?}");
+        }
+        let columns: usize = blocks.iter().map(|(_, c)| c.len()).sum();
+        assert_eq!(columns, t.columns.len(), "the blocks cover every column once");
+    }
+
+    #[test]
+    fn the_peers_are_the_complementary_filters_and_the_baselines() {
+        // Written out here rather than derived from `is_kalman`, so that the test checks it.
+        let expected = ["complementary", "complementary-pi", "gyro-only", "accel-only", "vqf"];
+        let t = every_method();
+        let peers: Vec<&str> = t
+            .blocks()
+            .into_iter()
+            .filter(|(block, _)| *block == Block::Peers)
+            .flat_map(|(_, columns)| columns)
+            .map(|c| t.columns[c].method.as_str())
+            .collect();
+        assert_eq!(peers, expected);
+        for kind in FilterKind::KALMAN {
+            assert_eq!(Block::of_method(kind.name()), Block::Kalman, "{kind}");
+        }
     }
 }
