@@ -20,9 +20,11 @@
 //! its completion is fenced and removes the study from the queue, so it is recorded once.
 //!
 //! Storage failures (a full disk, an I/O error) are taken to be transient: the worker gives
-//! the unit back, claimable again after a backoff ([`retry_delay`]), and it resumes from the
-//! last saved generation; after [`MAX_STORAGE_RETRIES`] retries of the study's units the
-//! study fails. A problem with the study itself (its stored documents, its set-up) fails it
+//! the unit back and the study backs off ([`retry_delay`]): none of its units is claimed
+//! until the backoff ends, and then each resumes from its last saved generation. One failure
+//! usually hits every unit of the study in flight at once, so the units given back during a
+//! backoff join it rather than count retries of their own; after [`MAX_STORAGE_RETRIES`]
+//! backoffs the study fails. A problem with the study itself (its stored documents, its set-up) fails it
 //! at once.
 //!
 //! Stopping: a user's cancel, a lost lease and a shutdown all set the claim's
@@ -45,8 +47,8 @@ use tokio::sync::{Notify, OnceCell, Semaphore, watch};
 use crate::events::{EventHub, StudyEvent};
 use crate::now_ms;
 use crate::store::{
-    Claim, ClaimedWork, Fenced, GaRunRecord, GenerationSave, Heartbeat, JobEnd, ParameterRow, RunStatus, Store,
-    StoreError, Unit,
+    Claim, ClaimedWork, Fenced, GaRunRecord, GenerationSave, Heartbeat, JobEnd, ParameterRow, Retried, RetryPolicy,
+    RunStatus, Store, StoreError, Unit,
 };
 
 /// Timing of leases and polling.
@@ -138,8 +140,12 @@ impl From<String> for JobError {
     }
 }
 
-/// How often a study's units are given back after a storage failure before it fails.
+/// How often a study is retried after a storage failure before it fails. A retry is one
+/// backoff of the whole study, however many of its units the failure hit.
 pub const MAX_STORAGE_RETRIES: i64 = 5;
+
+/// The retry policy of storage failures, applied by the store ([`Store::retry`]).
+pub const STORAGE_RETRY: RetryPolicy = RetryPolicy { max_retries: MAX_STORAGE_RETRIES, delay: retry_delay };
 
 /// The wait before retry `retries + 1`: 2 s, doubling, at most 60 s.
 pub fn retry_delay(retries: i64) -> Duration {
@@ -405,16 +411,25 @@ impl JobRunner {
                 tracing::error!(study_id, %error, "study failed");
                 store.end_job(&claim, JobEnd::Failed { error }, now).await
             }
-            Computed::Failed(JobError::Storage(error)) if work.retries < MAX_STORAGE_RETRIES => {
-                let delay = retry_delay(work.retries);
-                tracing::warn!(study_id, %error, retry = work.retries + 1, delay_s = delay.as_secs(), "storage failed; the work will be retried");
-                store.retry(&claim, now, delay.as_millis() as i64).await
-            }
-            Computed::Failed(JobError::Storage(error)) => {
-                let error = format!("{error} (storage failed {} times)", work.retries + 1);
-                tracing::error!(study_id, %error, "study failed");
-                store.end_job(&claim, JobEnd::Failed { error }, now).await
-            }
+            Computed::Failed(JobError::Storage(error)) => match store.retry(&claim, now, &STORAGE_RETRY).await {
+                Ok(Retried::Scheduled { retry, until_ms }) => {
+                    let delay_ms = until_ms - now;
+                    tracing::warn!(study_id, unit = ?claim.unit, %error, retry, delay_ms, "storage failed; the study will be retried");
+                    Ok(Fenced::Written)
+                }
+                Ok(Retried::Joined { until_ms }) => {
+                    let delay_ms = until_ms - now;
+                    tracing::warn!(study_id, unit = ?claim.unit, %error, delay_ms, "storage failed; the unit waits for the study's retry");
+                    Ok(Fenced::Written)
+                }
+                Ok(Retried::Exhausted { retries }) => {
+                    let error = format!("{error} (storage failed again after {retries} retries)");
+                    tracing::error!(study_id, %error, "study failed");
+                    store.end_job(&claim, JobEnd::Failed { error }, now).await
+                }
+                Ok(Retried::LeaseLost) => Ok(Fenced::LeaseLost),
+                Err(e) => Err(e),
+            },
             Computed::Stopped => match control.cause() {
                 // Given back; the study is settled as cancelled once nothing of it is in flight.
                 StopCause::UserCancel | StopCause::Shutdown => {

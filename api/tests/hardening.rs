@@ -8,6 +8,7 @@ mod common;
 use std::time::Duration;
 
 use common::*;
+use optimizer::study::Objective;
 use serde_json::{Value, json};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -55,46 +56,133 @@ async fn healthz_reports_a_database_that_cannot_write() {
     app.shutdown().await;
 }
 
+/// The paper's window objective: 24 GA runs, more units in flight at once (the worker's 8
+/// claims) than the study has retries. One storage failure fails all of them together; it
+/// used to count one retry per unit, so the study failed within a few hundred milliseconds.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_study_that_hit_a_storage_failure_is_retried_and_completes_with_the_same_numbers() {
-    let app = spawn_app().await;
+    storage_failure_is_retried_once(Objective::Window, None).await;
+}
+
+/// The pooled objective: 4 units, fewer than the worker's claims.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_pooled_study_that_hit_a_storage_failure_is_retried_and_completes_with_the_same_numbers() {
+    storage_failure_is_retried_once(Objective::Pooled, None).await;
+}
+
+/// The same failure on PostgreSQL (a trigger raising `disk_full`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_study_that_hit_a_storage_failure_on_postgres_is_retried_and_completes_with_the_same_numbers() {
+    let Some(db) = common::postgres::PgTestDb::create("storage failure on PostgreSQL").await else { return };
+    storage_failure_is_retried_once(Objective::Window, Some(&db.url)).await;
+}
+
+/// The test's own connection to the app's database, on either backend.
+enum Side {
+    Sqlite(sqlx::SqlitePool),
+    Postgres(sqlx::PgPool),
+}
+
+impl Side {
+    async fn connect(url: &str) -> Side {
+        if api::store::is_postgres_url(url) {
+            Side::Postgres(sqlx::PgPool::connect(url).await.unwrap())
+        } else {
+            Side::Sqlite(sqlx::SqlitePool::connect(url).await.unwrap())
+        }
+    }
+
+    /// Make every write to `ga_runs` fail the way a full disk does, from the moment the next
+    /// study's job is inserted (after its GA runs, in the same transaction).
+    async fn fail_ga_runs_after_the_next_study(&self) {
+        match self {
+            Side::Sqlite(pool) => {
+                install_write_faults(pool, &["ga_runs"]).await;
+                sqlx::query(
+                    "CREATE TRIGGER arm_fault AFTER INSERT ON jobs BEGIN INSERT INTO fault VALUES ('ga_runs'); END",
+                )
+                .execute(pool)
+                .await
+                .unwrap();
+            }
+            Side::Postgres(pool) => {
+                sqlx::raw_sql(
+                    "CREATE TABLE fault (tbl TEXT NOT NULL); \
+                     CREATE FUNCTION simulated_fault() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN \
+                       IF EXISTS (SELECT 1 FROM fault WHERE tbl = TG_TABLE_NAME) THEN \
+                         RAISE EXCEPTION 'could not extend file: No space left on device (simulated)' \
+                           USING ERRCODE = 'disk_full'; \
+                       END IF; RETURN NEW; END $$; \
+                     CREATE TRIGGER fault_ga_runs BEFORE INSERT OR UPDATE ON ga_runs \
+                       FOR EACH ROW EXECUTE FUNCTION simulated_fault(); \
+                     CREATE FUNCTION arm_fault() RETURNS trigger LANGUAGE plpgsql AS $$ BEGIN \
+                       INSERT INTO fault VALUES ('ga_runs'); RETURN NEW; END $$; \
+                     CREATE TRIGGER arm_fault AFTER INSERT ON jobs FOR EACH ROW EXECUTE FUNCTION arm_fault();",
+                )
+                .execute(pool)
+                .await
+                .unwrap();
+            }
+        }
+    }
+
+    async fn clear_faults(&self) {
+        match self {
+            Side::Sqlite(pool) => set_fault(pool, &[]).await,
+            Side::Postgres(pool) => {
+                sqlx::query("DELETE FROM fault").execute(pool).await.unwrap();
+            }
+        }
+    }
+
+    /// The study's state, error and storage retries (0 once its job row is gone).
+    async fn retry_state(&self, id: i64) -> (String, Option<String>, i64) {
+        const SQL: &str = "SELECT s.state, s.error, coalesce(j.retries, 0) FROM studies s \
+             LEFT JOIN jobs j ON j.study_id = s.id WHERE s.id = $1";
+        match self {
+            Side::Sqlite(pool) => sqlx::query_as(SQL).bind(id).fetch_one(pool).await.unwrap(),
+            Side::Postgres(pool) => sqlx::query_as(SQL).bind(id).fetch_one(pool).await.unwrap(),
+        }
+    }
+}
+
+/// A study whose GA-run writes all fail from its start is retried once — one backoff for
+/// all its units in flight — and, the fault gone, completes with the CLI's numbers.
+async fn storage_failure_is_retried_once(objective: Objective, postgres: Option<&str>) {
+    let app = match postgres {
+        Some(url) => spawn_app_with(|c| c.database_url = url.to_string()).await,
+        None => spawn_app().await,
+    };
     let trial = app.submit_bundled().await;
-    let pool = side_pool(&app).await;
-    install_write_faults(&pool, &["ga_runs"]).await;
-    // Creating the study inserts its GA runs; the worker's first update of one then fails.
-    // The default (pooled) objective: 4 units. KNOWN PROBLEM (to be diagnosed): with the
-    // paper's window objective (24 units over the worker's 8 claims) no retry was recorded
-    // within 30 s after this fault.
+    let side = Side::connect(&app.database_url).await;
+    side.fail_ga_runs_after_the_next_study().await;
     let (mut body, mut config) = small_study(trial, 5);
-    body["objective"] = "pooled".into();
-    config.objective = optimizer::study::Objective::Pooled;
-    sqlx::query("CREATE TRIGGER arm_fault AFTER INSERT ON jobs BEGIN INSERT INTO fault VALUES ('ga_runs'); END")
-        .execute(&pool)
-        .await
-        .unwrap();
+    body["objective"] = serde_json::to_value(objective).unwrap();
+    config.objective = objective;
     let id = app.start_study(&body).await;
     // Wait (bounded) until the worker has given the job back after the failure.
-    let mut retries = 0;
+    let mut state = side.retry_state(id).await;
     for _ in 0..600 {
-        retries = sqlx::query_scalar::<_, i64>("SELECT retries FROM jobs WHERE study_id = ?")
-            .bind(id)
-            .fetch_optional(&pool)
-            .await
-            .unwrap()
-            .unwrap_or(0);
-        if retries > 0 {
+        assert_ne!(state.0, "failed", "the study failed instead of being retried: {:?}", state.1);
+        if state.2 > 0 {
             break;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
+        state = side.retry_state(id).await;
     }
-    assert!(retries >= 1, "the job was not given back after the storage failure");
-    let (_, study) = app.get_json(&format!("/api/studies/{id}")).await;
-    assert_ne!(study["state"], "failed", "{study}");
-    set_fault(&pool, &[]).await;
+    assert!(state.2 >= 1, "the job was not given back after the storage failure: {state:?}");
+    // Every unit in flight failed; during the backoff (2 s) they count no further retries.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let state = side.retry_state(id).await;
+    assert_eq!((state.0.as_str(), state.2), ("queued", 1), "one failure is one retry: {state:?}");
+    side.clear_faults().await;
     assert_eq!(app.wait_finished(id).await, "completed");
     let (_, result) = app.get_json(&format!("/api/studies/{id}/result")).await;
     assert_eq!(result, cli_result(config));
     app.shutdown().await;
+    if let Side::Postgres(pool) = side {
+        pool.close().await;
+    }
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

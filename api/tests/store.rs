@@ -67,6 +67,7 @@ on_both_backends!(
     the_bundled_marker_inserts_once,
     a_group_commit_saves_every_run_of_the_batch_or_none_after_a_lost_lease,
     a_retried_claim_is_claimable_after_its_delay_with_its_count,
+    one_failure_of_several_units_is_one_retry_of_their_study,
     deleting_a_study_removes_its_runs_and_job_and_frees_its_trial,
     two_claims_at_once_take_different_units,
     json_documents_come_back_byte_for_byte,
@@ -339,17 +340,71 @@ async fn writes_work_again_after_a_transient_write_failure_on_sqlite() {
     assert_eq!(store.list_trials().await.unwrap().len(), 25);
 }
 
+/// The job runner's shape of policy with round numbers: 5 s, then 10 s; two retries.
+fn test_policy() -> RetryPolicy {
+    RetryPolicy { max_retries: 2, delay: |retries| std::time::Duration::from_secs(5 << retries) }
+}
+
 async fn a_retried_claim_is_claimable_after_its_delay_with_its_count(backend: Backend) {
     let Some((store, _, id)) = store_with_study(backend, 1).await else { return };
+    let policy = test_policy();
     let first = claim(&*store, "w1", 1_000, 60_000).await;
     assert_eq!(first.retries, 0);
-    assert_eq!(store.retry(&first.claim, 2_000, 5_000).await.unwrap(), Fenced::Written);
+    assert_eq!(
+        store.retry(&first.claim, 2_000, &policy).await.unwrap(),
+        Retried::Scheduled { retry: 1, until_ms: 7_000 }
+    );
     assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
     assert!(store.claim_work("w2", 6_999, 60_000).await.unwrap().is_none(), "claimed before its delay");
     let again = claim(&*store, "w2", 7_000, 60_000).await;
     assert_eq!((again.claim.unit, again.claim.token, again.retries), (Unit::Run(0), 2, 1));
     // Only the claim's holder can give it back.
-    assert_eq!(store.retry(&first.claim, 7_100, 5_000).await.unwrap(), Fenced::LeaseLost);
+    assert_eq!(store.retry(&first.claim, 7_100, &policy).await.unwrap(), Retried::LeaseLost);
+    // A failure after the backoff is the next retry, with the next delay; after the last
+    // one, nothing is written and the claim stays its worker's (to fail the study).
+    assert_eq!(
+        store.retry(&again.claim, 8_000, &policy).await.unwrap(),
+        Retried::Scheduled { retry: 2, until_ms: 18_000 }
+    );
+    let third = claim(&*store, "w3", 18_000, 60_000).await;
+    assert_eq!(third.retries, 2);
+    assert_eq!(store.retry(&third.claim, 19_000, &policy).await.unwrap(), Retried::Exhausted { retries: 2 });
+    assert_eq!(
+        store.heartbeat(&third.claim, 19_100, 60_000).await.unwrap(),
+        Heartbeat::Renewed { cancel_requested: false }
+    );
+    assert_eq!(
+        store.end_job(&third.claim, JobEnd::Failed { error: "disk full".into() }, 19_200).await.unwrap(),
+        Fenced::Written
+    );
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Failed);
+}
+
+/// One storage failure hits every unit of a study in flight: it is one retry of the study,
+/// and none of its units — also those not claimed yet — is claimed before the backoff ends.
+async fn one_failure_of_several_units_is_one_retry_of_their_study(backend: Backend) {
+    let Some((store, _, id)) = store_with_study(backend, 4).await else { return };
+    let policy = test_policy();
+    let a = claim(&*store, "w1", 1_000, 60_000).await;
+    let b = claim(&*store, "w1", 1_000, 60_000).await;
+    let c = claim(&*store, "w2", 1_000, 60_000).await;
+    assert_eq!(store.retry(&a.claim, 2_000, &policy).await.unwrap(), Retried::Scheduled { retry: 1, until_ms: 7_000 });
+    assert_eq!(store.retry(&b.claim, 2_001, &policy).await.unwrap(), Retried::Joined { until_ms: 7_000 });
+    assert_eq!(store.retry(&c.claim, 6_999, &policy).await.unwrap(), Retried::Joined { until_ms: 7_000 });
+    // Run 3 was never claimed; it waits for the backoff too.
+    assert!(store.claim_work("w3", 6_999, 60_000).await.unwrap().is_none(), "claimed during the backoff");
+    assert_eq!(store.get_study(id).await.unwrap().unwrap().state, StudyState::Queued);
+    let mut units = Vec::new();
+    for _ in 0..4 {
+        let work = claim(&*store, "w3", 7_000, 60_000).await;
+        assert_eq!(work.retries, 1);
+        units.push(work.claim.unit);
+    }
+    units.sort_by_key(|u| match u {
+        Unit::Run(r) => *r,
+        Unit::Assembly => -1,
+    });
+    assert_eq!(units, [Unit::Run(0), Unit::Run(1), Unit::Run(2), Unit::Run(3)]);
 }
 
 async fn deleting_a_study_removes_its_runs_and_job_and_frees_its_trial(backend: Backend) {

@@ -11,6 +11,7 @@
 //! (returning [`Fenced::LeaseLost`]) when another worker has taken the job over, so a
 //! worker that stalled past its lease cannot overwrite its successor's progress.
 
+mod claims;
 pub mod postgres;
 mod queue;
 pub mod sqlite;
@@ -309,7 +310,7 @@ pub struct ClaimedWork {
     pub trial_ids: Vec<i64>,
     /// The run's stored row with its saved GA state (for a run claim).
     pub run: Option<GaRunRecord>,
-    /// How many times work of this study was given back after a storage failure.
+    /// How many times the study was retried after a storage failure (backoffs, not units).
     pub retries: i64,
 }
 
@@ -351,17 +352,29 @@ pub enum JobEnd {
     },
 }
 
-/// The claims `take_back` renewed — assemblies as `(study, token)`, runs as `(study, run,
-/// token)` — in one order: by study, then assembly before runs, then run.
-fn taken_back(worker: &str, assemblies: Vec<(i64, i64)>, runs: Vec<(i64, i64, i64)>) -> Vec<Claim> {
-    let claim = |study_id, unit, token| Claim { study_id, unit, worker: worker.to_string(), token };
-    let mut claims: Vec<Claim> = assemblies
-        .into_iter()
-        .map(|(study, token)| claim(study, Unit::Assembly, token))
-        .chain(runs.into_iter().map(|(study, run, token)| claim(study, Unit::Run(run), token)))
-        .collect();
-    claims.sort_by_key(|c| (c.study_id, c.unit_index()));
-    claims
+/// How a study's storage failures are retried (the job runner's policy, applied by the
+/// store in the transaction that gives the failed unit back).
+#[derive(Clone, Copy, Debug)]
+pub struct RetryPolicy {
+    /// Retries (backoffs) before the study fails.
+    pub max_retries: i64,
+    /// The backoff before retry `retries + 1`.
+    pub delay: fn(i64) -> std::time::Duration,
+}
+
+/// What giving a unit back after a storage failure did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Retried {
+    /// The study's retry `retry` begins: none of its units is claimable before `until_ms`.
+    Scheduled { retry: i64, until_ms: i64 },
+    /// The study was already in backoff (the same failure, seen by another of its units):
+    /// the unit is claimable with the others at `until_ms`, and no retry is counted.
+    Joined { until_ms: i64 },
+    /// The study has had all its retries: nothing written, the claim still held (its
+    /// worker fails the study).
+    Exhausted { retries: i64 },
+    /// The claim is gone: nothing written.
+    LeaseLost,
 }
 
 /// The PostgreSQL channel a study's changes are announced on (payload: the study id), so
@@ -478,9 +491,11 @@ pub trait Store: Send + Sync + 'static {
     /// Give a claim back (graceful shutdown, a cancel): claimable at once. A study none of
     /// whose units is claimed any more is `queued` again — or `cancelled`, if that was asked.
     async fn release(&self, claim: &Claim, now_ms: i64) -> StoreResult<()>;
-    /// Give a claim back after a storage failure: claimable after `delay_ms`, the study's
-    /// retry count one higher.
-    async fn retry(&self, claim: &Claim, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced>;
+    /// Give a claim back after a storage failure, by `policy` ([`Retried`]): the study's first
+    /// unit back starts its backoff (its retry count one higher; none of its units claimable
+    /// until the backoff ends), units back during the backoff join it uncounted, and a study
+    /// out of retries is left to its worker to fail.
+    async fn retry(&self, claim: &Claim, now_ms: i64, policy: &RetryPolicy) -> StoreResult<Retried>;
     /// Mark `cancelled` every study whose cancel was asked for and none of whose units is
     /// claimed any more (its workers stopped or died); their ids.
     async fn settle_cancelled(&self, now_ms: i64) -> StoreResult<Vec<i64>>;

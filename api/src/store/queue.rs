@@ -18,19 +18,20 @@ pub(crate) const FENCE_RUN: &str = "SELECT l.claims FROM run_leases l JOIN jobs 
 pub(crate) const FENCE_ASSEMBLY: &str =
     "SELECT claims FROM jobs WHERE study_id = $1 AND lease_owner = $2 AND claims = $3 AND lease_expires_at > $4";
 
-/// The oldest study whose runs are all done and whose assembly is free (`$1` now).
+/// The oldest study whose runs are all done, whose assembly is free and which is not in a
+/// storage failure's backoff (`$1` now).
 pub(crate) const ASSEMBLY_CANDIDATE: &str = "SELECT j.study_id FROM jobs j JOIN studies s ON s.id = j.study_id \
-     WHERE s.cancel_requested = 0 AND j.lease_expires_at <= $1 \
+     WHERE s.cancel_requested = 0 AND j.lease_expires_at <= $1 AND j.retry_at <= $1 \
        AND NOT EXISTS (SELECT 1 FROM ga_runs g WHERE g.study_id = j.study_id AND g.status <> 'done') \
      ORDER BY j.enqueued_at, j.study_id LIMIT 1";
 
 /// The next free GA run, fairly: of the study with the fewest runs in flight, then the
-/// oldest study, then its lowest run (`$1` now).
+/// oldest study, then its lowest run, of a study not in a storage failure's backoff (`$1` now).
 pub(crate) const RUN_CANDIDATE: &str = "SELECT l.study_id, l.run_index FROM run_leases l \
      JOIN ga_runs g ON g.study_id = l.study_id AND g.run_index = l.run_index \
      JOIN jobs j ON j.study_id = l.study_id \
      JOIN studies s ON s.id = l.study_id \
-     WHERE g.status <> 'done' AND s.cancel_requested = 0 AND l.lease_expires_at <= $1 \
+     WHERE g.status <> 'done' AND s.cancel_requested = 0 AND l.lease_expires_at <= $1 AND j.retry_at <= $1 \
      ORDER BY (SELECT count(*) FROM run_leases f \
                WHERE f.study_id = l.study_id AND f.lease_owner IS NOT NULL AND f.lease_expires_at > $1), \
               j.enqueued_at, l.study_id, l.run_index \
@@ -99,7 +100,11 @@ pub(crate) const FREE_RUN: &str =
 /// Free an assembly's lease, claimable from `$1` (`$2` study).
 pub(crate) const FREE_ASSEMBLY: &str = "UPDATE jobs SET lease_owner = NULL, lease_expires_at = $1 WHERE study_id = $2";
 
-pub(crate) const ADD_RETRY: &str = "UPDATE jobs SET retries = retries + 1 WHERE study_id = $1";
+/// A study's storage-failure retries and the end of its backoff (`$1` study).
+pub(crate) const RETRY_STATE: &str = "SELECT retries, retry_at FROM jobs WHERE study_id = $1";
+
+/// Start a study's backoff: `$1` retries, `$2` its end, `$3` study.
+pub(crate) const SET_BACKOFF: &str = "UPDATE jobs SET retries = $1, retry_at = $2 WHERE study_id = $3";
 
 /// How many units of study `$1` are in flight at `$2`.
 pub(crate) const IN_FLIGHT: &str = "SELECT (SELECT count(*) FROM run_leases l WHERE l.study_id = $1 \

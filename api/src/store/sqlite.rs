@@ -16,8 +16,8 @@ use serde_json::Value;
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
 use sqlx::{Row, SqlitePool};
 
-use super::queue;
 use super::*;
+use super::{claims, queue};
 
 /// SQLite storage.
 #[derive(Clone)]
@@ -230,25 +230,45 @@ async fn claimed_work(tx: &mut SqliteTx<'_>, claim: Claim, now_ms: i64) -> Store
     Ok(ClaimedWork { claim, config_json, trial_ids, run, retries })
 }
 
-/// Give `claim`'s unit back if it still holds it: claimable at once (`retry_delay_ms` None),
-/// or after a delay and counted as a retry of the study. A study left with nothing in
-/// flight is `queued` again, or `cancelled` if that was asked for.
-async fn give_back(pool: &SqlitePool, claim: &Claim, now_ms: i64, retry_delay_ms: Option<i64>) -> StoreResult<Fenced> {
+/// Give `claim`'s unit back if it still holds it: claimable at once (`retry` None; the
+/// answer is then `None`), or, after a storage failure, by the retry policy
+/// ([`claims::backoff`]). A study left with nothing in flight is `queued` again, or
+/// `cancelled` if that was asked for.
+async fn give_back(
+    pool: &SqlitePool,
+    claim: &Claim,
+    now_ms: i64,
+    retry: Option<&RetryPolicy>,
+) -> StoreResult<Option<Retried>> {
     let mut tx = pool.begin_with(BEGIN_WRITE).await?;
     if !holds(&mut tx, claim, now_ms).await? {
-        return Ok(Fenced::LeaseLost);
+        return Ok(Some(Retried::LeaseLost));
     }
     let study_id = claim.study_id;
-    let free_from = retry_delay_ms.map_or(0, |d| now_ms + d);
+    let retried = match retry {
+        Some(policy) => {
+            let (retries, retry_at): (i64, i64) =
+                sqlx::query_as(queue::RETRY_STATE).bind(study_id).fetch_one(&mut *tx).await?;
+            Some(claims::backoff(policy, retries, retry_at, now_ms))
+        }
+        None => None,
+    };
+    let free_from = match retried {
+        None => 0,
+        Some(Retried::Joined { until_ms }) => until_ms,
+        Some(Retried::Scheduled { retry, until_ms }) => {
+            sqlx::query(queue::SET_BACKOFF).bind(retry).bind(until_ms).bind(study_id).execute(&mut *tx).await?;
+            until_ms
+        }
+        // Still held: its worker fails the study.
+        Some(outcome @ (Retried::Exhausted { .. } | Retried::LeaseLost)) => return Ok(Some(outcome)),
+    };
     match claim.unit {
         Unit::Run(run) => sqlx::query(queue::FREE_RUN).bind(free_from).bind(study_id).bind(run),
         Unit::Assembly => sqlx::query(queue::FREE_ASSEMBLY).bind(free_from).bind(study_id),
     }
     .execute(&mut *tx)
     .await?;
-    if retry_delay_ms.is_some() {
-        sqlx::query(queue::ADD_RETRY).bind(study_id).execute(&mut *tx).await?;
-    }
     let in_flight: i64 = sqlx::query_scalar(queue::IN_FLIGHT).bind(study_id).bind(now_ms).fetch_one(&mut *tx).await?;
     if in_flight == 0 {
         let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(study_id).fetch_one(&mut *tx).await?;
@@ -260,7 +280,7 @@ async fn give_back(pool: &SqlitePool, claim: &Claim, now_ms: i64, retry_delay_ms
         }
     }
     tx.commit().await?;
-    Ok(Fenced::Written)
+    Ok(retried)
 }
 
 fn ga_run_record(row: &sqlx::sqlite::SqliteRow) -> StoreResult<GaRunRecord> {
@@ -562,7 +582,7 @@ impl Store for SqliteStore {
             .bind(now_ms)
             .fetch_all(&mut *tx)
             .await?;
-        let claims = taken_back(worker, assemblies, runs);
+        let claims = claims::taken_back(worker, assemblies, runs);
         let mut out = Vec::with_capacity(claims.len());
         for claim in claims {
             out.push(claimed_work(&mut tx, claim, now_ms).await?);
@@ -702,8 +722,8 @@ impl Store for SqliteStore {
         give_back(&self.pool, claim, now_ms, None).await.map(|_| ())
     }
 
-    async fn retry(&self, claim: &Claim, now_ms: i64, delay_ms: i64) -> StoreResult<Fenced> {
-        give_back(&self.pool, claim, now_ms, Some(delay_ms)).await
+    async fn retry(&self, claim: &Claim, now_ms: i64, policy: &RetryPolicy) -> StoreResult<Retried> {
+        Ok(give_back(&self.pool, claim, now_ms, Some(policy)).await?.unwrap_or(Retried::LeaseLost))
     }
 
     async fn settle_cancelled(&self, now_ms: i64) -> StoreResult<Vec<i64>> {
