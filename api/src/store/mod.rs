@@ -14,6 +14,7 @@
 mod claims;
 pub mod postgres;
 mod queue;
+mod rows;
 pub mod sqlite;
 
 use std::sync::Arc;

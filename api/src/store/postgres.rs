@@ -13,12 +13,13 @@
 use std::str::FromStr;
 use std::time::Duration;
 
-use serde_json::Value;
-use sqlx::postgres::{PgConnectOptions, PgPoolOptions, PgRow};
-use sqlx::{PgPool, Row};
+use sqlx::PgPool;
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 
+use super::claims::ClaimSteps;
+use super::queue;
+use super::rows::{ga_run_record, parameter_row, study_record, trial_record};
 use super::*;
-use super::{claims, queue};
 
 /// PostgreSQL storage.
 #[derive(Clone)]
@@ -49,20 +50,6 @@ impl PgStore {
     }
 }
 
-fn parse_json(text: &str, what: &str) -> StoreResult<Value> {
-    serde_json::from_str(text).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
-}
-
-fn trial_record(row: &PgRow) -> StoreResult<TrialRecord> {
-    Ok(TrialRecord {
-        id: row.try_get("id")?,
-        name: row.try_get("name")?,
-        source: row.try_get("source")?,
-        created_at: row.try_get("created_at")?,
-        summary: parse_json(&row.try_get::<String, _>("summary")?, "trial summary")?,
-    })
-}
-
 /// A study row with its progress derived from its GA runs, as the SQLite backend computes
 /// it (PostgreSQL's `sum` of BIGINT is NUMERIC, hence the cast).
 const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_runs_total, s.generations_total, \
@@ -72,36 +59,6 @@ const STUDY_COLUMNS: &str = "s.id, s.config, s.state, s.cancel_requested, s.ga_r
          ELSE least(coalesce(g.generation, 0), s.generations_total / greatest(s.ga_runs_total, 1)) END), 0)::bigint \
          FROM ga_runs g WHERE g.study_id = s.id) AS generations_done, \
      (SELECT string_agg(t.trial_id::text, ',' ORDER BY t.position) FROM study_trials t WHERE t.study_id = s.id) AS trial_ids";
-
-fn study_record(row: &PgRow) -> StoreResult<StudyRecord> {
-    let ids: Option<String> = row.try_get("trial_ids")?;
-    let trial_ids = ids
-        .unwrap_or_default()
-        .split(',')
-        .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<i64>().map_err(|e| StoreError::Corrupt(format!("trial id {s:?}: {e}"))))
-        .collect::<StoreResult<Vec<i64>>>()?;
-    Ok(StudyRecord {
-        id: row.try_get("id")?,
-        state: StudyState::parse(&row.try_get::<String, _>("state")?)?,
-        trial_ids,
-        config: parse_json(&row.try_get::<String, _>("config")?, "study config")?,
-        progress: Progress {
-            ga_runs_done: row.try_get("ga_runs_done")?,
-            ga_runs_total: row.try_get("ga_runs_total")?,
-            generations_done: row.try_get("generations_done")?,
-            generations_total: row.try_get("generations_total")?,
-        },
-        error: row.try_get("error")?,
-        name: row.try_get("name")?,
-        notes: row.try_get("notes")?,
-        cancel_requested: row.try_get::<i64, _>("cancel_requested")? != 0,
-        created_at: row.try_get("created_at")?,
-        updated_at: row.try_get("updated_at")?,
-        started_at: row.try_get("started_at")?,
-        finished_at: row.try_get("finished_at")?,
-    })
-}
 
 async fn fetch_study<'e, E: sqlx::PgExecutor<'e>>(executor: E, id: i64) -> StoreResult<Option<StudyRecord>> {
     let sql = format!("SELECT {STUDY_COLUMNS} FROM studies s WHERE s.id = $1");
@@ -192,29 +149,8 @@ async fn mark_running(pool: &PgPool, id: i64, now_ms: i64) -> StoreResult<()> {
     Ok(())
 }
 
-/// What a worker needs to run the unit it just claimed.
-async fn claimed_work(tx: &mut PgTx<'_>, claim: Claim) -> StoreResult<ClaimedWork> {
-    let (config_json, retries): (String, i64) =
-        sqlx::query_as(queue::CLAIMED_STUDY).bind(claim.study_id).fetch_one(&mut **tx).await?;
-    let trial_ids: Vec<i64> = sqlx::query_scalar(queue::TRIAL_IDS).bind(claim.study_id).fetch_all(&mut **tx).await?;
-    let run = match claim.unit {
-        Unit::Run(run) => {
-            let sql = format!(
-                "SELECT {}, ga_state, result FROM ga_runs WHERE study_id = $1 AND run_index = $2",
-                queue::RUN_COLUMNS
-            );
-            let row = sqlx::query(&sql).bind(claim.study_id).bind(run).fetch_one(&mut **tx).await?;
-            Some(ga_run_record(&row)?)
-        }
-        Unit::Assembly => None,
-    };
-    Ok(ClaimedWork { claim, config_json, trial_ids, run, retries })
-}
-
-/// Give `claim`'s unit back if it still holds it: claimable at once (`retry` None; the
-/// answer is then `None`), or, after a storage failure, by the retry policy
-/// ([`claims::backoff`]). A study left with nothing in flight is `queued` again, or
-/// `cancelled` if that was asked for.
+/// Give `claim`'s unit back if it still holds it ([`ClaimSteps::give_back_held`]); `None` for a
+/// release.
 async fn give_back(
     pool: &PgPool,
     claim: &Claim,
@@ -228,76 +164,14 @@ async fn give_back(
     if !holds(&mut tx, claim, now_ms, Lock::Update).await? {
         return Ok(Some(Retried::LeaseLost));
     }
-    let retried = match retry {
-        Some(policy) => {
-            let (retries, retry_at): (i64, i64) =
-                sqlx::query_as(queue::RETRY_STATE).bind(study_id).fetch_one(&mut *tx).await?;
-            Some(claims::backoff(policy, retries, retry_at, now_ms))
+    let gave = tx.give_back_held(claim, now_ms, retry).await?;
+    if gave.freed {
+        if gave.idle {
+            notify(&mut tx, study_id).await?;
         }
-        None => None,
-    };
-    let free_from = match retried {
-        None => 0,
-        Some(Retried::Joined { until_ms }) => until_ms,
-        Some(Retried::Scheduled { retry, until_ms }) => {
-            sqlx::query(queue::SET_BACKOFF).bind(retry).bind(until_ms).bind(study_id).execute(&mut *tx).await?;
-            until_ms
-        }
-        // Still held: its worker fails the study.
-        Some(outcome @ (Retried::Exhausted { .. } | Retried::LeaseLost)) => return Ok(Some(outcome)),
-    };
-    match claim.unit {
-        Unit::Run(run) => sqlx::query(queue::FREE_RUN).bind(free_from).bind(study_id).bind(run),
-        Unit::Assembly => sqlx::query(queue::FREE_ASSEMBLY).bind(free_from).bind(study_id),
+        tx.commit().await?;
     }
-    .execute(&mut *tx)
-    .await?;
-    let in_flight: i64 = sqlx::query_scalar(queue::IN_FLIGHT).bind(study_id).bind(now_ms).fetch_one(&mut *tx).await?;
-    if in_flight == 0 {
-        let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(study_id).fetch_one(&mut *tx).await?;
-        if cancel != 0 {
-            sqlx::query(queue::SET_CANCELLED).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
-            sqlx::query(queue::DEQUEUE).bind(study_id).execute(&mut *tx).await?;
-        } else {
-            sqlx::query(queue::SET_QUEUED).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
-        }
-        notify(&mut tx, study_id).await?;
-    }
-    tx.commit().await?;
-    Ok(retried)
-}
-
-fn ga_run_record(row: &PgRow) -> StoreResult<GaRunRecord> {
-    Ok(GaRunRecord {
-        run_index: row.try_get("run_index")?,
-        trial_index: row.try_get("trial_index")?,
-        filter: row.try_get("filter")?,
-        calibration: row.try_get("calibration")?,
-        start_point: row.try_get("start_point")?,
-        status: RunStatus::parse(&row.try_get::<String, _>("status")?)?,
-        generation: row.try_get("generation")?,
-        attempts: row.try_get("attempts")?,
-        resumed_from: row.try_get("resumed_from")?,
-        updated_at: row.try_get("updated_at")?,
-        ga_state: row.try_get("ga_state")?,
-        result: row.try_get("result")?,
-    })
-}
-
-fn parameter_row(row: &PgRow) -> StoreResult<ParameterRow> {
-    Ok(ParameterRow {
-        study_id: row.try_get("study_id")?,
-        run_index: row.try_get("run_index")?,
-        trial_id: row.try_get("trial_id")?,
-        trial_name: row.try_get("trial_name")?,
-        filter: row.try_get("filter")?,
-        calibration: row.try_get("calibration")?,
-        start_point: row.try_get("start_point")?,
-        training_rmse_deg: row.try_get("training_rmse_deg")?,
-        segments: serde_json::from_str(&row.try_get::<String, _>("segments")?)
-            .map_err(|e| StoreError::Corrupt(format!("segment names: {e}")))?,
-        parameter_set: parse_json(&row.try_get::<String, _>("parameter_set")?, "parameter set")?,
-    })
+    Ok(gave.retried)
 }
 
 #[async_trait::async_trait]
@@ -556,37 +430,11 @@ impl Store for PgStore {
     async fn claim_work(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Option<ClaimedWork>> {
         self.settle_cancelled(now_ms).await?;
         let mut tx = self.pool.begin().await?;
-        let sql = format!("{} FOR UPDATE OF j SKIP LOCKED", queue::ASSEMBLY_CANDIDATE);
-        let assembly: Option<i64> = sqlx::query_scalar(&sql).bind(now_ms).fetch_optional(&mut *tx).await?;
-        let claim = match assembly {
-            Some(study_id) => {
-                let (token, _): (i64, i64) = sqlx::query_as(queue::CLAIM_ASSEMBLY)
-                    .bind(worker)
-                    .bind(now_ms + lease_ms)
-                    .bind(now_ms)
-                    .bind(study_id)
-                    .fetch_one(&mut *tx)
-                    .await?;
-                Claim { study_id, unit: Unit::Assembly, worker: worker.to_string(), token }
-            }
-            None => {
-                let sql = format!("{} FOR UPDATE OF l SKIP LOCKED", queue::RUN_CANDIDATE);
-                let run: Option<(i64, i64)> = sqlx::query_as(&sql).bind(now_ms).fetch_optional(&mut *tx).await?;
-                let Some((study_id, run_index)) = run else {
-                    return Ok(None);
-                };
-                let token: i64 = sqlx::query_scalar(queue::CLAIM_RUN)
-                    .bind(worker)
-                    .bind(now_ms + lease_ms)
-                    .bind(now_ms)
-                    .bind(study_id)
-                    .bind(run_index)
-                    .fetch_one(&mut *tx)
-                    .await?;
-                Claim { study_id, unit: Unit::Run(run_index), worker: worker.to_string(), token }
-            }
+        let locks = ("FOR UPDATE OF j SKIP LOCKED", "FOR UPDATE OF l SKIP LOCKED");
+        let Some(claim) = tx.claim_next(worker, now_ms, lease_ms, locks).await? else {
+            return Ok(None);
         };
-        let work = claimed_work(&mut tx, claim).await?;
+        let work = tx.claimed_work(claim).await?;
         tx.commit().await?;
         mark_running(&self.pool, work.claim.study_id, now_ms).await?;
         Ok(Some(work))
@@ -594,29 +442,12 @@ impl Store for PgStore {
 
     async fn take_back(&self, worker: &str, now_ms: i64, lease_ms: i64) -> StoreResult<Vec<ClaimedWork>> {
         let mut tx = self.pool.begin().await?;
-        // Lock order: job rows before run leases.
-        let assemblies: Vec<(i64, i64)> = sqlx::query_as(queue::TAKE_BACK_ASSEMBLIES)
-            .bind(worker)
-            .bind(now_ms + lease_ms)
-            .bind(now_ms)
-            .fetch_all(&mut *tx)
-            .await?;
-        let runs: Vec<(i64, i64, i64)> = sqlx::query_as(queue::TAKE_BACK_RUNS)
-            .bind(worker)
-            .bind(now_ms + lease_ms)
-            .bind(now_ms)
-            .fetch_all(&mut *tx)
-            .await?;
-        let claims = claims::taken_back(worker, assemblies, runs);
-        let mut out = Vec::with_capacity(claims.len());
-        for claim in claims {
-            out.push(claimed_work(&mut tx, claim).await?);
-        }
+        let works = tx.take_back_held(worker, now_ms, lease_ms).await?;
         tx.commit().await?;
-        for work in &out {
+        for work in &works {
             mark_running(&self.pool, work.claim.study_id, now_ms).await?;
         }
-        Ok(out)
+        Ok(works)
     }
 
     async fn heartbeat(&self, claim: &Claim, now_ms: i64, lease_ms: i64) -> StoreResult<Heartbeat> {
@@ -624,18 +455,9 @@ impl Store for PgStore {
         if !holds(&mut tx, claim, now_ms, Lock::Update).await? {
             return Ok(Heartbeat::LeaseLost);
         }
-        let renew = match claim.unit {
-            Unit::Run(run) => {
-                sqlx::query(queue::RENEW_RUN).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id).bind(run)
-            }
-            Unit::Assembly => {
-                sqlx::query(queue::RENEW_ASSEMBLY).bind(now_ms + lease_ms).bind(now_ms).bind(claim.study_id)
-            }
-        };
-        renew.execute(&mut *tx).await?;
-        let cancel: i64 = sqlx::query_scalar(queue::CANCEL_FLAG).bind(claim.study_id).fetch_one(&mut *tx).await?;
+        let cancel = tx.renew_held(claim, now_ms, lease_ms).await?;
         tx.commit().await?;
-        Ok(Heartbeat::Renewed { cancel_requested: cancel != 0 })
+        Ok(Heartbeat::Renewed { cancel_requested: cancel })
     }
 
     async fn start_run(&self, claim: &Claim, resumed_from: Option<i64>, now_ms: i64) -> StoreResult<Fenced> {
@@ -699,17 +521,9 @@ impl Store for PgStore {
         if !holds(&mut tx, claim, now_ms, Lock::Update).await? {
             return Ok(Fenced::LeaseLost);
         }
-        let done = sqlx::query(queue::FINISH_RUN)
-            .bind(result_json)
-            .bind(now_ms)
-            .bind(claim.study_id)
-            .bind(run)
-            .execute(&mut *tx)
-            .await?;
-        if done.rows_affected() != 1 {
+        if !tx.finish_held(claim.study_id, run, result_json, now_ms).await? {
             return Ok(Fenced::LeaseLost);
         }
-        sqlx::query(queue::FREE_RUN).bind(0_i64).bind(claim.study_id).bind(run).execute(&mut *tx).await?;
         notify(&mut tx, claim.study_id).await?;
         tx.commit().await?;
         Ok(Fenced::Written)
@@ -726,35 +540,7 @@ impl Store for PgStore {
         if !holds(&mut tx, claim, now_ms, Lock::Share).await? {
             return Ok(Fenced::LeaseLost);
         }
-        match end {
-            JobEnd::Completed { result_json, parameter_sets } => {
-                sqlx::query(queue::SET_COMPLETED)
-                    .bind(&result_json)
-                    .bind(now_ms)
-                    .bind(study_id)
-                    .execute(&mut *tx)
-                    .await?;
-                for p in &parameter_sets {
-                    sqlx::query(queue::INSERT_PARAMETER_SET)
-                        .bind(study_id)
-                        .bind(p.run_index)
-                        .bind(p.trial_id)
-                        .bind(&p.trial_name)
-                        .bind(&p.filter)
-                        .bind(&p.calibration)
-                        .bind(p.start_point)
-                        .bind(p.training_rmse_deg)
-                        .bind(serde_json::to_string(&p.segments).expect("a list of names serialises"))
-                        .bind(p.parameter_set.to_string())
-                        .execute(&mut *tx)
-                        .await?;
-                }
-            }
-            JobEnd::Failed { error } => {
-                sqlx::query(queue::SET_FAILED).bind(error).bind(now_ms).bind(study_id).execute(&mut *tx).await?;
-            }
-        }
-        sqlx::query(queue::DEQUEUE).bind(study_id).execute(&mut *tx).await?;
+        tx.record_end(study_id, end, now_ms).await?;
         notify(&mut tx, study_id).await?;
         tx.commit().await?;
         Ok(Fenced::Written)

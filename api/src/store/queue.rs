@@ -88,10 +88,10 @@ pub(crate) const START_RUN: &str = "UPDATE ga_runs SET attempts = attempts + 1, 
 pub(crate) const SAVE_GENERATION: &str = "UPDATE ga_runs SET status = 'running', generation = $1, ga_state = $2, \
      updated_at = $3 WHERE study_id = $4 AND run_index = $5 AND status <> 'done'";
 
-/// `$1` result, `$2` now, `$3` study, `$4` run. The final GA state is inside the result, so
-/// the separate copy goes.
+/// `$1` result, `$2` now, `$3` study, `$4` run; the run, unless it was done already. The
+/// final GA state is inside the result, so the separate copy goes.
 pub(crate) const FINISH_RUN: &str = "UPDATE ga_runs SET status = 'done', result = $1, ga_state = NULL, \
-     updated_at = $2 WHERE study_id = $3 AND run_index = $4 AND status <> 'done'";
+     updated_at = $2 WHERE study_id = $3 AND run_index = $4 AND status <> 'done' RETURNING run_index";
 
 /// Free a run's lease, claimable from `$1` (`$2` study, `$3` run).
 pub(crate) const FREE_RUN: &str =
