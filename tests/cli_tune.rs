@@ -150,6 +150,7 @@ fn filters_all_tunes_every_filter_and_reports_the_vqf_baseline() {
             "lp-local",
             "local-rts",
             "matricial-rts",
+            "markovian-rts",
             "soft-rts",
             "lp-local-rts",
         ]

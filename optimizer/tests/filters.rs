@@ -5,6 +5,8 @@
 #![allow(clippy::needless_range_loop)]
 
 mod common;
+#[path = "common/studies.rs"]
+mod studies;
 
 use nalgebra::{DMatrix, DVector};
 use optimizer::filters::dense::{self, DenseKalman};
@@ -38,12 +40,16 @@ fn random_params(kind: FilterKind, rng: &mut SeededRng, inputs: &FilterInputs) -
         FilterKind::Matricial => {
             FilterParams::Matricial { segments: (0..n).map(|_| gated(rng)).collect(), p_theta: None }
         }
-        FilterKind::Markovian => FilterParams::Markovian {
-            segments: (0..n).map(|_| random_model(rng)).collect(),
-            sigma2_e: (0..inputs.joints.len()).map(|_| log_uniform(rng, 0.01, 10.0)).collect(),
-            zeta: log_uniform(rng, 0.01, 3.0),
-            p_theta: None,
-        },
+        FilterKind::Markovian | FilterKind::MarkovianRts => {
+            let segments = (0..n).map(|_| random_model(rng)).collect();
+            let sigma2_e = (0..inputs.joints.len()).map(|_| log_uniform(rng, 0.01, 10.0)).collect();
+            let zeta = log_uniform(rng, 0.01, 3.0);
+            if kind == FilterKind::Markovian {
+                FilterParams::Markovian { segments, sigma2_e, zeta, p_theta: None }
+            } else {
+                FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta: None }
+            }
+        }
         FilterKind::Complementary => FilterParams::Complementary {
             segments: (0..n)
                 .map(|_| ComplementarySegment { kappa: rng.uniform_in(0.001, 1.0), zeta: log_uniform(rng, 0.01, 3.0) })
@@ -655,6 +661,127 @@ fn rts_smoothing_improves_on_the_causal_filter_it_smooths() {
             // The same updates: the smoother reports the forward pass's accelerometer use.
             assert_eq!(s.accel_fraction, c.accel_fraction);
         }
+    }
+}
+
+/// `markovian-rts` with the parameters of `markovian` (the same values, the smoother's kind).
+fn markovian_smoother_of(causal: &FilterParams) -> FilterParams {
+    let FilterParams::Markovian { segments, sigma2_e, zeta, p_theta } = causal.clone() else {
+        unreachable!("Markovian parameters")
+    };
+    FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta }
+}
+
+/// The full-matrix smoother against the textbook one (`dense::markovian_rts`: the dense
+/// Markovian filter's rows, Joseph-form updates, then `C = P Fᵀ (P⁻)⁻¹` by nalgebra's
+/// inverse), in both `unreliable` modes, with 2 to 4 segments (M = 4, 6, 8: every compiled
+/// state dimension up to the bundled trial's that has a joint).
+#[test]
+fn markovian_rts_matches_the_dense_forward_backward_reference() {
+    let mut rng = SeededRng::new(59, 0);
+    let mut worst = 0.0f64;
+    for segments in [2, 3, 4] {
+        let inputs = common::synthetic_inputs(61 + segments as u64, segments, 800);
+        assert_eq!(inputs.joints.len(), segments - 1);
+        let data = PreparedInputs::new(inputs.clone());
+        for unreliable in [Unreliable::Skip, Unreliable::Zero] {
+            let conv = Conventions { unreliable, ..Conventions::default() };
+            for trial in 0..3 {
+                let params = random_params(FilterKind::MarkovianRts, &mut rng, &inputs);
+                let (init, end) = (25 + 31 * trial, 25 + 31 * trial + 700);
+                let tr = trace(&data, &params, &conv, Run::cold(init, end));
+                let reference = dense::markovian_rts(&inputs, &params, &conv, init, end);
+                let diff = max_abs_diff(&tr.estimate_deg, &reference);
+                worst = worst.max(diff);
+                assert!(diff < 1e-9, "{segments} segments {unreliable:?} trial {trial}: differ by {diff:e}°");
+                // The forward pass's update flags: those of the causal filter.
+                let causal = dense::run(&inputs, &markovian_causal_of(&params), &conv, init, end, false);
+                assert_eq!(tr.accel_mask, causal.accel_mask, "{segments} segments {unreliable:?} trial {trial}");
+            }
+        }
+    }
+    eprintln!("markovian-rts: worst |kernel − dense| = {worst:e}°");
+    assert!(worst > 0.0, "the reference is computed independently, so it differs in the last bits");
+}
+
+/// `markovian` with the parameters of `markovian-rts`.
+fn markovian_causal_of(smoother: &FilterParams) -> FilterParams {
+    let FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta } = smoother.clone() else {
+        unreachable!("markovian-rts parameters")
+    };
+    FilterParams::Markovian { segments, sigma2_e, zeta, p_theta }
+}
+
+/// The backward pass starts from the filtered estimate: at the run's last sample the smoothed
+/// estimate is the causal filter's, bit for bit (the same forward pass, no backward step),
+/// while earlier samples differ.
+#[test]
+fn markovian_rts_ends_on_the_causal_estimate() {
+    let inputs = common::synthetic_inputs(67, 4, 900);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(71, 0);
+    let conv = Conventions::default();
+    for _ in 0..4 {
+        let causal = random_params(FilterKind::Markovian, &mut rng, &inputs);
+        let run = Run::cold(40, 880);
+        let (c, s) = (trace(&data, &causal, &conv, run), trace(&data, &markovian_smoother_of(&causal), &conv, run));
+        for i in 0..4 {
+            let (ce, se) = (&c.estimate_deg[i], &s.estimate_deg[i]);
+            assert_eq!(ce.last().unwrap().to_bits(), se.last().unwrap().to_bits(), "segment {i}");
+            assert!(ce.iter().zip(se).any(|(a, b)| (a - b).abs() > 1e-6), "segment {i}: nothing smoothed");
+        }
+        assert_eq!(c.accel_mask, s.accel_mask);
+    }
+}
+
+#[test]
+fn markovian_rts_improves_on_the_causal_filter_it_smooths() {
+    let inputs = common::synthetic_inputs(73, 4, 3000);
+    let data = PreparedInputs::new(inputs.clone());
+    let mut rng = SeededRng::new(79, 0);
+    let conv = Conventions::default();
+    let run = Run { init: 0, score_start: 500, end: 3000 };
+    for _ in 0..5 {
+        let causal = random_params(FilterKind::Markovian, &mut rng, &inputs);
+        let (c, s) =
+            (evaluate(&data, &causal, &conv, run), evaluate(&data, &markovian_smoother_of(&causal), &conv, run));
+        assert!(s.mean_rmse_deg < c.mean_rmse_deg, "markovian-rts {} ≥ markovian {}", s.mean_rmse_deg, c.mean_rmse_deg);
+        assert_eq!(s.accel_fraction, c.accel_fraction);
+    }
+}
+
+/// On the bundled trial, one quickly tuned Markovian parameter set (pooled objective, one GA
+/// run of 12 × 4 on cal1) validates lower smoothed than causal, cold and warm, in the mean
+/// over the validation windows.
+#[test]
+fn markovian_rts_validates_below_the_causal_filter_on_the_bundled_trial() {
+    use optimizer::ga::Cancellation;
+    use optimizer::study::{Initialisation, Objective, Study, StudyConfig};
+    let config = StudyConfig { objective: Objective::Pooled, ..studies::small(&[FilterKind::Markovian], &["cal1"]) };
+    let study = Study::new(vec![studies::bundled()], config).unwrap();
+    let result = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
+    let causal = &result.parameters.iter().find(|p| p.kept).expect("a kept parameter set").values;
+    let smoother = markovian_smoother_of(causal);
+    let data = study.prepared(0, "cal1");
+    let conv = study.config.conventions;
+    for init in [Initialisation::Cold, Initialisation::Warm] {
+        let mean = |params: &FilterParams| {
+            let windows = &study.layout(0).validation;
+            let sum: f64 = windows
+                .iter()
+                .map(|w| {
+                    let run = match init {
+                        Initialisation::Cold => Run::cold(w.start, w.end),
+                        Initialisation::Warm => Run { init: w.half_start, score_start: w.start, end: w.end },
+                    };
+                    evaluate(data, params, &conv, run).mean_rmse_deg
+                })
+                .sum();
+            sum / windows.len() as f64
+        };
+        let (c, s) = (mean(causal), mean(&smoother));
+        eprintln!("{init:?}: markovian {c:.3}°, markovian-rts {s:.3}° (validation mean)");
+        assert!(s < c, "{init:?}: markovian-rts validates at {s:.3}°, markovian at {c:.3}°");
     }
 }
 

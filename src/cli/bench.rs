@@ -43,6 +43,7 @@ fn target(kind: FilterKind) -> Option<f64> {
         | FilterKind::LpLocal
         | FilterKind::LocalRts
         | FilterKind::MatricialRts
+        | FilterKind::MarkovianRts
         | FilterKind::SoftRts
         | FilterKind::LpLocalRts => None,
     }

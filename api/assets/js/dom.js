@@ -205,6 +205,7 @@ export const FILTER_LABELS = {
   "lp-local": "LP Local",
   "local-rts": "Local RTS",
   "matricial-rts": "Matricial RTS",
+  "markovian-rts": "Markovian RTS",
   "soft-rts": "Soft RTS",
   "lp-local-rts": "LP Local RTS",
   "gyro-only": "Gyro-only",

@@ -16,7 +16,7 @@ use crate::store::ParameterQuery;
 #[into_params(parameter_in = Query)]
 pub struct ParametersQuery {
     /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `lp-local`,
-    /// `local-rts`, `matricial-rts`, `soft-rts`, `lp-local-rts`.
+    /// `local-rts`, `matricial-rts`, `markovian-rts`, `soft-rts`, `lp-local-rts`.
     pub filter: Option<optimizer::filters::FilterKind>,
     /// Calibration name.
     pub calibration: Option<String>,

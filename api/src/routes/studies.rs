@@ -41,7 +41,7 @@ pub struct CreateStudyRequest {
     /// A whole `StudyConfig` (the `config` object of a result); fields left out keep their defaults.
     pub config: Option<StudyConfig>,
     /// `local`, `matricial`, `markovian`, `complementary`, `complementary-pi`, `soft`, `lp-local`,
-    /// `local-rts`, `matricial-rts`, `soft-rts`, `lp-local-rts`.
+    /// `local-rts`, `matricial-rts`, `markovian-rts`, `soft-rts`, `lp-local-rts`.
     pub filters: Option<Vec<FilterKind>>,
     /// Calibration names (file stems); default all of the trial's.
     pub calibrations: Option<Vec<String>>,

@@ -151,41 +151,12 @@ pub fn run(
         }
         FilterParams::Markovian { segments, sigma2_e, zeta, .. } => {
             let mut kf = DenseKalman::for_segments(segments, dt, p_theta, p_b);
-            let nj = inputs.joints.len();
+            let rows = MarkovianRows { inputs, theta_g: &theta_g, init, segments, sigma2_e, zeta: *zeta, zero };
             for k in init..end {
                 let mut mask = 0u32;
                 if k > init {
                     kf.predict();
-                    // Θ = argmin ρ (lowest index on ties), ρ = min ρ.
-                    let (theta, rho) = (0..n).fold((0usize, f64::INFINITY), |best, i| {
-                        let r = inputs.segments[i].reliability[k];
-                        if r < best.1 { (i, r) } else { best }
-                    });
-                    let reliable = rho <= *zeta;
-                    let with_imu = reliable || zero;
-                    let rows = nj + usize::from(with_imu);
-                    let mut h = DMatrix::zeros(rows, 2 * n);
-                    let mut z = DVector::zeros(rows);
-                    let mut r = DVector::zeros(rows);
-                    for (j, joint) in inputs.joints.iter().enumerate() {
-                        h[(j, 2 * joint.proximal)] = joint.sign;
-                        h[(j, 2 * joint.distal)] = -joint.sign;
-                        let model = joint.sign * (theta_g[joint.proximal][k - init] - theta_g[joint.distal][k - init])
-                            + joint.offset_deg;
-                        z[j] = joint.angle_deg[k] - model;
-                        r[j] = sigma2_e[j];
-                    }
-                    if with_imu {
-                        h[(nj, 2 * theta)] = 1.0;
-                        z[nj] = if reliable {
-                            inputs.segments[theta].accel_angle_deg[k] - theta_g[theta][k - init]
-                        } else {
-                            0.0
-                        };
-                        r[nj] = segments[theta].sigma2_a;
-                    }
-                    kf.update(&h, &z, &r);
-                    mask = u32::from(reliable) << theta;
+                    mask = rows.update(k, &mut kf);
                 }
                 for i in 0..n {
                     out.estimate_deg[i].push(theta_g[i][k - init] + kf.x[2 * i]);
@@ -203,11 +174,93 @@ pub fn run(
         | FilterParams::LpLocal { .. }
         | FilterParams::LpLocalRts { .. }
         | FilterParams::LocalRts { .. }
-        | FilterParams::MatricialRts { .. } => {
+        | FilterParams::MatricialRts { .. }
+        | FilterParams::MarkovianRts { .. } => {
             panic!("the dense reference covers the Kalman filters only")
         }
     }
     out
+}
+
+/// The Markovian filter's measurement at one step, shared by [`run`] and [`markovian_rts`].
+struct MarkovianRows<'a> {
+    inputs: &'a FilterInputs,
+    /// θg per segment over the run.
+    theta_g: &'a [Vec<f64>],
+    init: usize,
+    segments: &'a [SegmentModel],
+    sigma2_e: &'a [f64],
+    zeta: f64,
+    /// The literal variant (`unreliable: zero`).
+    zero: bool,
+}
+
+impl MarkovianRows<'_> {
+    /// Update `kf` at step `k` with the joint rows and, when `ρ_min ≤ ζ` (or always with z = 0
+    /// in the literal variant), the row of Θ = argmin ρ; returns the accelerometer mask.
+    fn update(&self, k: usize, kf: &mut DenseKalman) -> u32 {
+        let (inputs, theta_g, init) = (self.inputs, self.theta_g, self.init);
+        let n = inputs.segments.len();
+        let nj = inputs.joints.len();
+        // Θ = argmin ρ (lowest index on ties), ρ = min ρ.
+        let (theta, rho) = (0..n).fold((0usize, f64::INFINITY), |best, i| {
+            let r = inputs.segments[i].reliability[k];
+            if r < best.1 { (i, r) } else { best }
+        });
+        let reliable = rho <= self.zeta;
+        let with_imu = reliable || self.zero;
+        let rows = nj + usize::from(with_imu);
+        let mut h = DMatrix::zeros(rows, 2 * n);
+        let mut z = DVector::zeros(rows);
+        let mut r = DVector::zeros(rows);
+        for (j, joint) in inputs.joints.iter().enumerate() {
+            h[(j, 2 * joint.proximal)] = joint.sign;
+            h[(j, 2 * joint.distal)] = -joint.sign;
+            let model =
+                joint.sign * (theta_g[joint.proximal][k - init] - theta_g[joint.distal][k - init]) + joint.offset_deg;
+            z[j] = joint.angle_deg[k] - model;
+            r[j] = self.sigma2_e[j];
+        }
+        if with_imu {
+            h[(nj, 2 * theta)] = 1.0;
+            z[nj] = if reliable { inputs.segments[theta].accel_angle_deg[k] - theta_g[theta][k - init] } else { 0.0 };
+            r[nj] = self.segments[theta].sigma2_a;
+        }
+        kf.update(&h, &z, &r);
+        u32::from(reliable) << theta
+    }
+}
+
+/// The Markovian filter (`markovian-rts` parameters) smoothed with the textbook
+/// Rauch–Tung–Striebel pass of [`forward_backward`] on full matrices; returns θ̂ per segment
+/// over `init..end`.
+pub fn markovian_rts(
+    inputs: &FilterInputs,
+    params: &FilterParams,
+    conv: &Conventions,
+    init: usize,
+    end: usize,
+) -> Vec<Vec<f64>> {
+    let FilterParams::MarkovianRts { segments, sigma2_e, zeta, .. } = params else {
+        panic!("markovian-rts parameters expected")
+    };
+    let n = segments.len();
+    let p_theta = params.p_theta().unwrap_or(conv.p0.p_theta);
+    let theta_g: Vec<Vec<f64>> = (0..n).map(|i| inputs.gyro_angle_deg(i, init, end)).collect();
+    let rows = MarkovianRows {
+        inputs,
+        theta_g: &theta_g,
+        init,
+        segments,
+        sigma2_e,
+        zeta: *zeta,
+        zero: conv.unreliable == Unreliable::Zero,
+    };
+    let kf = DenseKalman::for_segments(segments, inputs.dt, p_theta, conv.p0.p_b);
+    let xs = forward_backward(kf, init, end, true, |k, kf| {
+        rows.update(k, kf);
+    });
+    (0..n).map(|i| (0..end - init).map(|j| theta_g[i][j] + xs[j][2 * i]).collect()).collect()
 }
 
 fn block_diag(filters: &[DenseKalman]) -> DMatrix<f64> {

@@ -216,8 +216,8 @@ pub(super) fn into_scores<const L: usize>(
 }
 
 /// Scores a run step by step: per segment Σ error², Σ |error| and accelerometer use, the
-/// steps with any accelerometer, and the optional trace. Every kernel but the Markovian one
-/// reports its steps here, so each accumulator sees the same additions in the same order
+/// steps with any accelerometer, and the optional trace. Every kernel but the causal
+/// Markovian one reports its steps here, so each accumulator sees the same additions in the same order
 /// whichever filter produced them.
 pub(super) struct Scorer<'a, const L: usize> {
     data: &'a PreparedInputs,
@@ -446,10 +446,11 @@ fn scalar_update<V: Lanes8, const M: usize>(
 }
 
 /// Run the Markovian filter (any number of segments up to [`MARKOVIAN_MAX_SEGMENTS`]) in
-/// eight lanes of type `V`; `L` ≤ 8 parameter vectors are padded to eight by repeating the
-/// last, and the first `L` lanes returned.
+/// eight lanes of type `V`, or with `SMOOTH` its Rauch–Tung–Striebel smoother
+/// (`markovian_rts`); `L` ≤ 8 parameter vectors are padded to eight by repeating the last,
+/// and the first `L` lanes returned.
 #[inline(always)]
-pub fn markovian<V: Lanes8, const L: usize>(
+pub fn markovian<V: Lanes8, const L: usize, const SMOOTH: bool>(
     data: &PreparedInputs,
     lanes: &MarkovianLanes<L>,
     unreliable: Unreliable,
@@ -469,14 +470,14 @@ pub fn markovian<V: Lanes8, const L: usize>(
         p_b: widen(&lanes.p_b),
     };
     let s = match data.segments {
-        1 => markovian_fixed::<V, 2>(data, &wide, unreliable, run, trace),
-        2 => markovian_fixed::<V, 4>(data, &wide, unreliable, run, trace),
-        3 => markovian_fixed::<V, 6>(data, &wide, unreliable, run, trace),
-        4 => markovian_fixed::<V, 8>(data, &wide, unreliable, run, trace),
-        5 => markovian_fixed::<V, 10>(data, &wide, unreliable, run, trace),
-        6 => markovian_fixed::<V, 12>(data, &wide, unreliable, run, trace),
-        7 => markovian_fixed::<V, 14>(data, &wide, unreliable, run, trace),
-        8 => markovian_fixed::<V, 16>(data, &wide, unreliable, run, trace),
+        1 => markovian_run::<V, 2, SMOOTH>(data, &wide, unreliable, run, trace),
+        2 => markovian_run::<V, 4, SMOOTH>(data, &wide, unreliable, run, trace),
+        3 => markovian_run::<V, 6, SMOOTH>(data, &wide, unreliable, run, trace),
+        4 => markovian_run::<V, 8, SMOOTH>(data, &wide, unreliable, run, trace),
+        5 => markovian_run::<V, 10, SMOOTH>(data, &wide, unreliable, run, trace),
+        6 => markovian_run::<V, 12, SMOOTH>(data, &wide, unreliable, run, trace),
+        7 => markovian_run::<V, 14, SMOOTH>(data, &wide, unreliable, run, trace),
+        8 => markovian_run::<V, 16, SMOOTH>(data, &wide, unreliable, run, trace),
         n => panic!(
             "the Markovian filter supports 1..={MARKOVIAN_MAX_SEGMENTS} segments, not {n} (checked with the parameters)"
         ),
@@ -492,11 +493,30 @@ pub fn markovian<V: Lanes8, const L: usize>(
     }
 }
 
+/// The causal filter or its smoother, with the state dimension `M` known at compile time.
+#[inline(always)]
+fn markovian_run<V: Lanes8, const M: usize, const SMOOTH: bool>(
+    data: &PreparedInputs,
+    lanes: &WideMarkovian<V>,
+    unreliable: Unreliable,
+    run: Run,
+    trace: Option<&mut TraceBuffer>,
+) -> LaneScores<8> {
+    if SMOOTH {
+        super::markovian_rts::smoothed::<V, M>(data, lanes, unreliable, run, trace)
+    } else {
+        let mut scorer = MarkovianScorer::<V>::new(data, run, trace);
+        let c = scorer.c.clone();
+        markovian_forward::<V, M, _>(data, lanes, unreliable, run, &c, &mut scorer);
+        scorer.finish()
+    }
+}
+
 /// Markovian parameters widened to eight lanes of `V`.
-struct WideMarkovian<V> {
-    qg: Vec<V>,
-    qb: Vec<V>,
-    a: Vec<V>,
+pub(super) struct WideMarkovian<V> {
+    pub(super) qg: Vec<V>,
+    pub(super) qb: Vec<V>,
+    pub(super) a: Vec<V>,
     r: Vec<V>,
     re: Vec<V>,
     zeta: [f64; 8],
@@ -504,21 +524,151 @@ struct WideMarkovian<V> {
     p_b: V,
 }
 
-/// The Markovian filter with state dimension `M` = 2 × segments known at compile time, so
-/// that x and P live in fixed arrays.
+/// Where the Markovian forward pass reports each step: x and P after the step's update, the
+/// most reliable IMU Θ and, per lane, 1.0 where Θ's row was in the update. The causal filter
+/// scores it ([`MarkovianScorer`]); the smoother keeps it (`markovian_rts::Recorder`).
+pub(super) trait MarkovianForward<V: Lanes8, const M: usize> {
+    fn step(&mut self, k: usize, x: &[V; M], p: &[[V; M]; M], theta: usize, mask_theta: &[f64; 8]);
+}
+
+/// The causal Markovian filter's scores: its own accumulators (not [`Scorer`]'s), in eight
+/// lanes of `V`, so that the kernel's numbers are those it had before it reported through a
+/// sink.
+struct MarkovianScorer<'a, V> {
+    data: &'a PreparedInputs,
+    run: Run,
+    c: Vec<f64>,
+    sq: Vec<V>,
+    ab: Vec<V>,
+    used: Vec<V>,
+    any_used: V,
+    trace: Option<&'a mut TraceBuffer>,
+}
+
+impl<'a, V: Lanes8> MarkovianScorer<'a, V> {
+    #[inline(always)]
+    fn new(data: &'a PreparedInputs, run: Run, mut trace: Option<&'a mut TraceBuffer>) -> Self {
+        let n = data.segments;
+        if let Some(tr) = trace.as_deref_mut() {
+            tr.start(n, &run);
+        }
+        let zero = V::splat(0.0);
+        Self {
+            data,
+            run,
+            c: data.gyro_offsets(run.init),
+            sq: vec![zero; n],
+            ab: vec![zero; n],
+            used: vec![zero; n],
+            any_used: zero,
+            trace,
+        }
+    }
+
+    #[inline(always)]
+    fn finish(self) -> LaneScores<8> {
+        LaneScores {
+            sum_sq: self.sq.iter().map(|v| v.to_array()).collect(),
+            sum_abs: self.ab.iter().map(|v| v.to_array()).collect(),
+            accel_used: self.used.iter().map(|v| v.to_array()).collect(),
+            any_used: self.any_used.to_array(),
+            scored: self.run.scored_len(),
+            referenced: referenced_counts(self.data, &self.run),
+        }
+    }
+}
+
+impl<V: Lanes8, const M: usize> MarkovianForward<V, M> for MarkovianScorer<'_, V> {
+    #[inline(always)]
+    fn step(&mut self, k: usize, x: &[V; M], _: &[[V; M]; M], theta: usize, mask_theta: &[f64; 8]) {
+        let (data, n) = (self.data, M / 2);
+        let row = k * n;
+        if k >= self.run.score_start {
+            let mask = V::from_array(*mask_theta);
+            for i in 0..n {
+                let base = data.e[row + i] + self.c[i];
+                // NaN: the reference has a gap here, the step is not scored.
+                if !base.is_nan() {
+                    let err = V::splat(base).add(x[2 * i]);
+                    self.sq[i] = self.sq[i].add(err.mul(err));
+                    self.ab[i] = self.ab[i].add(err.abs());
+                }
+                if i == theta {
+                    self.used[i] = self.used[i].add(mask);
+                }
+            }
+            self.any_used = self.any_used.add(mask);
+        }
+        if let Some(tr) = self.trace.as_deref_mut() {
+            tr.record(data, k, &self.c, |i| x[2 * i].to_array()[0], u32::from(mask_theta[0] == 1.0) << theta);
+        }
+    }
+}
+
+/// x = F x with the block-diagonal F of the segments: Δθ += T Δb, Δb *= a.
 #[inline(always)]
-fn markovian_fixed<V: Lanes8, const M: usize>(
+pub(super) fn markovian_predict_state<V: Lanes8, const M: usize>(x: &mut [V; M], a: &[V], tv: V) {
+    for i in 0..M / 2 {
+        x[2 * i] = x[2 * i].add(tv.mul(x[2 * i + 1]));
+        x[2 * i + 1] = x[2 * i + 1].mul(a[i]);
+    }
+}
+
+/// P = F P Fᵀ + T Q with block-diagonal F; for blocks i ≤ j:
+/// θθ' = θθ + T(bθ + θb) + T² bb, θb' = a_j(θb + T bb), bθ' = a_i(bθ + T bb),
+/// bb' = a_i a_j bb; written to the upper triangle and mirrored. In a diagonal block bθ is θb
+/// (P is symmetric), so θb' is kept for both. `tv` = T, `t2` = T².
+#[inline(always)]
+pub(super) fn markovian_predict_covariance<V: Lanes8, const M: usize>(
+    p: &mut [[V; M]; M],
+    lanes: &WideMarkovian<V>,
+    tv: V,
+    t2: V,
+) {
+    let n = M / 2;
+    for i in 0..n {
+        let (ti, bi) = (2 * i, 2 * i + 1);
+        for j in i..n {
+            let (tj, bj) = (2 * j, 2 * j + 1);
+            let (tt, tb, bt, bb) = (p[ti][tj], p[ti][bj], p[bi][tj], p[bi][bj]);
+            let (ai, aj) = (lanes.a[i], lanes.a[j]);
+            let mut ntt = tt.add(tv.mul(bt.add(tb))).add(t2.mul(bb));
+            let ntb = aj.mul(tb.add(tv.mul(bb)));
+            let mut nbt = ai.mul(bt.add(tv.mul(bb)));
+            let mut nbb = ai.mul(aj).mul(bb);
+            if i == j {
+                ntt = ntt.add(lanes.qg[i]);
+                nbb = nbb.add(lanes.qb[i]);
+                nbt = ntb;
+            }
+            p[ti][tj] = ntt;
+            p[tj][ti] = ntt;
+            p[ti][bj] = ntb;
+            p[bj][ti] = ntb;
+            p[bi][tj] = nbt;
+            p[tj][bi] = nbt;
+            p[bi][bj] = nbb;
+            p[bj][bi] = nbb;
+        }
+    }
+}
+
+/// The forward pass of the Markovian filter with state dimension `M` = 2 × segments known at
+/// compile time (x and P live in fixed arrays), reported to `sink`; `c` are the run's gyro
+/// offsets.
+#[inline(always)]
+pub(super) fn markovian_forward<V: Lanes8, const M: usize, S: MarkovianForward<V, M>>(
     data: &PreparedInputs,
     lanes: &WideMarkovian<V>,
     unreliable: Unreliable,
     run: Run,
-    mut trace: Option<&mut TraceBuffer>,
-) -> LaneScores<8> {
+    c: &[f64],
+    sink: &mut S,
+) {
     let n = M / 2;
     assert_eq!(data.segments, n);
     let nj = data.joints;
     let t = data.dt;
-    let c = data.gyro_offsets(run.init);
     let zero_mode = unreliable == Unreliable::Zero;
     let zero = V::splat(0.0);
     let ones = V::splat(1.0);
@@ -530,56 +680,17 @@ fn markovian_fixed<V: Lanes8, const M: usize>(
     }
     // 1.0 where the most reliable IMU's row is in this step's update.
     let mut mask_theta = [0.0f64; 8];
-    let mut sq = vec![zero; n];
-    let mut ab = vec![zero; n];
-    let mut used = vec![zero; n];
-    let mut any_used = zero;
-    if let Some(tr) = trace.as_deref_mut() {
-        tr.start(n, &run);
-    }
     let joint_offsets: Vec<f64> = data.joint_links.iter().map(|&(pr, di, s)| s * (c[pr] - c[di])).collect();
     assert!(lanes.a.len() == n && lanes.qg.len() == n && lanes.qb.len() == n && lanes.r.len() == n);
-    assert!(lanes.re.len() == nj && data.joint_links.len() == nj && run.end * n <= data.d.len());
+    assert!(lanes.re.len() == nj && data.joint_links.len() == nj && run.end * n <= data.d.len() && c.len() == n);
     let (tv, t2) = (V::splat(t), V::splat(t * t));
 
     for k in run.init..run.end {
         let row = k * n;
         let theta = data.most_reliable[k] as usize;
         if k > run.init {
-            // Prediction. x: Δθ += T Δb, Δb *= a.
-            for i in 0..n {
-                x[2 * i] = x[2 * i].add(tv.mul(x[2 * i + 1]));
-                x[2 * i + 1] = x[2 * i + 1].mul(lanes.a[i]);
-            }
-            // P = F P Fᵀ + T Q with block-diagonal F; for blocks i ≤ j:
-            // θθ' = θθ + T(bθ + θb) + T² bb, θb' = a_j(θb + T bb), bθ' = a_i(bθ + T bb),
-            // bb' = a_i a_j bb; written to the upper triangle and mirrored. In a diagonal
-            // block bθ is θb (P is symmetric), so θb' is kept for both.
-            for i in 0..n {
-                let (ti, bi) = (2 * i, 2 * i + 1);
-                for j in i..n {
-                    let (tj, bj) = (2 * j, 2 * j + 1);
-                    let (tt, tb, bt, bb) = (p[ti][tj], p[ti][bj], p[bi][tj], p[bi][bj]);
-                    let (ai, aj) = (lanes.a[i], lanes.a[j]);
-                    let mut ntt = tt.add(tv.mul(bt.add(tb))).add(t2.mul(bb));
-                    let ntb = aj.mul(tb.add(tv.mul(bb)));
-                    let mut nbt = ai.mul(bt.add(tv.mul(bb)));
-                    let mut nbb = ai.mul(aj).mul(bb);
-                    if i == j {
-                        ntt = ntt.add(lanes.qg[i]);
-                        nbb = nbb.add(lanes.qb[i]);
-                        nbt = ntb;
-                    }
-                    p[ti][tj] = ntt;
-                    p[tj][ti] = ntt;
-                    p[ti][bj] = ntb;
-                    p[bj][ti] = ntb;
-                    p[bi][tj] = nbt;
-                    p[tj][bi] = nbt;
-                    p[bi][bj] = nbb;
-                    p[bj][bi] = nbb;
-                }
-            }
+            markovian_predict_state(&mut x, &lanes.a, tv);
+            markovian_predict_covariance(&mut p, lanes, tv, t2);
             // Joint rows, always: ze = je − s(c_p − c_d), h = s(e_p − e_d) on the Δθ states.
             for (j, &(pr, di, s)) in data.joint_links.iter().enumerate() {
                 let z = V::splat(data.je[k * nj + j] - joint_offsets[j]);
@@ -597,33 +708,7 @@ fn markovian_fixed<V: Lanes8, const M: usize>(
         } else {
             mask_theta = [0.0; 8];
         }
-        if k >= run.score_start {
-            let mask = V::from_array(mask_theta);
-            for i in 0..n {
-                let base = data.e[row + i] + c[i];
-                // NaN: the reference has a gap here, the step is not scored.
-                if !base.is_nan() {
-                    let err = V::splat(base).add(x[2 * i]);
-                    sq[i] = sq[i].add(err.mul(err));
-                    ab[i] = ab[i].add(err.abs());
-                }
-                if i == theta {
-                    used[i] = used[i].add(mask);
-                }
-            }
-            any_used = any_used.add(mask);
-        }
-        if let Some(tr) = trace.as_deref_mut() {
-            tr.record(data, k, &c, |i| x[2 * i].to_array()[0], u32::from(mask_theta[0] == 1.0) << theta);
-        }
-    }
-    LaneScores {
-        sum_sq: sq.iter().map(|v| v.to_array()).collect(),
-        sum_abs: ab.iter().map(|v| v.to_array()).collect(),
-        accel_used: used.iter().map(|v| v.to_array()).collect(),
-        any_used: any_used.to_array(),
-        scored: run.scored_len(),
-        referenced: referenced_counts(data, &run),
+        sink.step(k, &x, &p, theta, &mask_theta);
     }
 }
 

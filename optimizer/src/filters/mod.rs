@@ -14,6 +14,7 @@ pub(crate) mod complementary_pi;
 #[cfg(any(test, feature = "dense-reference"))]
 pub mod dense;
 pub(crate) mod lp_local;
+pub(crate) mod markovian_rts;
 pub(crate) mod rts;
 pub(crate) mod soft;
 // Crate-private: the lane types run AVX-512/AVX2 instructions from safe methods, which is
@@ -209,7 +210,9 @@ fn to_evaluation<const L: usize>(
         | FilterKind::SoftRts
         | FilterKind::LpLocal
         | FilterKind::LpLocalRts => segments.iter().map(|x| x.accel_fraction).sum::<f64>() / segments.len() as f64,
-        FilterKind::Matricial | FilterKind::MatricialRts | FilterKind::Markovian => s.any_used[lane] / n,
+        FilterKind::Matricial | FilterKind::MatricialRts | FilterKind::Markovian | FilterKind::MarkovianRts => {
+            s.any_used[lane] / n
+        }
     };
     Evaluation::from_segments(segments, accel)
 }
@@ -217,24 +220,15 @@ fn to_evaluation<const L: usize>(
 /// Kernel parameters of one batch.
 enum BatchLanes<const L: usize> {
     /// Local or Matricial (`joint`), filtered or RTS-smoothed (`smooth`).
-    Gated {
-        joint: bool,
-        smooth: bool,
-        lanes: GatedLanes<L>,
-    },
-    Markovian(MarkovianLanes<L>),
+    Gated { joint: bool, smooth: bool, lanes: GatedLanes<L> },
+    /// Markovian, filtered or RTS-smoothed (`smooth`).
+    Markovian { smooth: bool, lanes: MarkovianLanes<L> },
     /// Both complementary filters (κ-only: kᵢ = 0).
     Complementary(complementary_pi::ComplementaryPiLanes<L>),
     /// `soft`, filtered or RTS-smoothed.
-    Soft {
-        smooth: bool,
-        lanes: soft::SoftLanes<L>,
-    },
+    Soft { smooth: bool, lanes: soft::SoftLanes<L> },
     /// `lp-local`, filtered or RTS-smoothed.
-    Lp {
-        smooth: bool,
-        lanes: lp_local::LpLanes<L>,
-    },
+    Lp { smooth: bool, lanes: lp_local::LpLanes<L> },
 }
 
 fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], conv: &Conventions) -> BatchLanes<L> {
@@ -293,29 +287,32 @@ fn build_lanes<const L: usize>(data: &PreparedInputs, params: &[&FilterParams], 
                 lanes: GatedLanes { segments: two_state(), p_theta, p_b },
             }
         }
-        FilterKind::Markovian => {
-            let model = |p: &FilterParams, i: usize| match p {
-                FilterParams::Markovian { segments, .. } => segments[i],
-                _ => unreachable!("checked: one kind per batch"),
+        FilterKind::Markovian | FilterKind::MarkovianRts => {
+            fn parts(p: &FilterParams) -> (&[SegmentModel], &[f64], f64) {
+                match p {
+                    FilterParams::Markovian { segments, sigma2_e, zeta, .. }
+                    | FilterParams::MarkovianRts { segments, sigma2_e, zeta, .. } => (segments, sigma2_e, *zeta),
+                    _ => unreachable!("checked: one kind per batch"),
+                }
+            }
+            let parts: Vec<_> = (0..L).map(|l| parts(lane(l))).collect();
+            let model = |l: usize, i: usize| parts[l].0[i];
+            let per_segment = |f: &dyn Fn(SegmentModel) -> f64| -> Vec<[f64; L]> {
+                (0..n).map(|i| std::array::from_fn(|l| f(model(l, i)))).collect()
             };
-            let joint_var = |p: &FilterParams, j: usize| match p {
-                FilterParams::Markovian { sigma2_e, .. } => sigma2_e[j],
-                _ => unreachable!("checked: one kind per batch"),
-            };
-            let zeta = |p: &FilterParams| match p {
-                FilterParams::Markovian { zeta, .. } => *zeta,
-                _ => unreachable!("checked: one kind per batch"),
-            };
-            BatchLanes::Markovian(MarkovianLanes {
-                qg: per_segment(&|p, i| t * model(p, i).sigma2_g),
-                qb: per_segment(&|p, i| t * model(p, i).sigma2_bg),
-                a: per_segment(&|p, i| 1.0 - t / model(p, i).tau_g),
-                r: per_segment(&|p, i| model(p, i).sigma2_a),
-                re: (0..data.joints).map(|j| std::array::from_fn(|l| joint_var(lane(l), j))).collect(),
-                zeta: std::array::from_fn(|l| zeta(lane(l))),
-                p_theta,
-                p_b,
-            })
+            BatchLanes::Markovian {
+                smooth: kind == FilterKind::MarkovianRts,
+                lanes: MarkovianLanes {
+                    qg: per_segment(&|m| t * m.sigma2_g),
+                    qb: per_segment(&|m| t * m.sigma2_bg),
+                    a: per_segment(&|m| 1.0 - t / m.tau_g),
+                    r: per_segment(&|m| m.sigma2_a),
+                    re: (0..data.joints).map(|j| std::array::from_fn(|l| parts[l].1[j])).collect(),
+                    zeta: std::array::from_fn(|l| parts[l].2),
+                    p_theta,
+                    p_b,
+                },
+            }
         }
         FilterKind::Complementary => {
             let seg = |p: &FilterParams, i: usize| match p {
@@ -404,7 +401,12 @@ fn run_kernel<const L: usize, V: simd::Lanes8>(
                 kernels::gated_forward::<L, true, _>(data, lanes, conv.unreliable, run, c, rec)
             })
         }
-        BatchLanes::Markovian(lanes) => kernels::markovian::<V, L>(data, lanes, conv.unreliable, run, trace),
+        BatchLanes::Markovian { smooth: false, lanes } => {
+            kernels::markovian::<V, L, false>(data, lanes, conv.unreliable, run, trace)
+        }
+        BatchLanes::Markovian { smooth: true, lanes } => {
+            kernels::markovian::<V, L, true>(data, lanes, conv.unreliable, run, trace)
+        }
         BatchLanes::Complementary(lanes) => complementary_pi::complementary_pi::<L>(data, lanes, run, trace),
         BatchLanes::Soft { smooth: false, lanes } => soft::soft::<L>(data, lanes, run, trace),
         BatchLanes::Soft { smooth: true, lanes } => {

@@ -35,6 +35,9 @@ pub enum FilterKind {
     /// The Matricial filter with Rauch–Tung–Striebel smoothing (offline, not causal).
     #[serde(rename = "matricial-rts")]
     MatricialRts,
+    /// The Markovian filter with Rauch–Tung–Striebel smoothing (offline, not causal).
+    #[serde(rename = "markovian-rts")]
+    MarkovianRts,
     /// The soft filter with Rauch–Tung–Striebel smoothing (offline, not causal).
     #[serde(rename = "soft-rts")]
     SoftRts,
@@ -45,7 +48,7 @@ pub enum FilterKind {
 
 impl FilterKind {
     /// Every filter kftune has (`--filters all`).
-    pub const ALL: [FilterKind; 11] = [
+    pub const ALL: [FilterKind; 12] = [
         FilterKind::Local,
         FilterKind::Matricial,
         FilterKind::Markovian,
@@ -55,6 +58,7 @@ impl FilterKind {
         FilterKind::LpLocal,
         FilterKind::LocalRts,
         FilterKind::MatricialRts,
+        FilterKind::MarkovianRts,
         FilterKind::SoftRts,
         FilterKind::LpLocalRts,
     ];
@@ -74,6 +78,7 @@ impl FilterKind {
             FilterKind::Soft => "soft",
             FilterKind::LocalRts => "local-rts",
             FilterKind::MatricialRts => "matricial-rts",
+            FilterKind::MarkovianRts => "markovian-rts",
             FilterKind::LpLocal => "lp-local",
             FilterKind::SoftRts => "soft-rts",
             FilterKind::LpLocalRts => "lp-local-rts",
@@ -81,9 +86,15 @@ impl FilterKind {
     }
 
     /// Whether the filter can run on a trial with `segments` segments and `joints` joints
-    /// (the Markovian filter needs joints and at most `MARKOVIAN_MAX_SEGMENTS` segments).
+    /// (the Markovian filter and its smoother need joints and at most
+    /// `MARKOVIAN_MAX_SEGMENTS` segments).
     pub fn supports(self, segments: usize, joints: usize) -> bool {
-        self != FilterKind::Markovian || (joints > 0 && segments <= super::kernels::MARKOVIAN_MAX_SEGMENTS)
+        !self.is_markovian() || (joints > 0 && segments <= super::kernels::MARKOVIAN_MAX_SEGMENTS)
+    }
+
+    /// The Markovian filter or its smoother: the filters that read the joint sensors.
+    pub fn is_markovian(self) -> bool {
+        matches!(self, FilterKind::Markovian | FilterKind::MarkovianRts)
     }
 
     pub fn is_kalman(self) -> bool {
@@ -92,7 +103,14 @@ impl FilterKind {
 
     /// Whether the filter is a Rauch–Tung–Striebel smoother (offline: not causal).
     pub fn is_smoother(self) -> bool {
-        matches!(self, FilterKind::LocalRts | FilterKind::MatricialRts | FilterKind::SoftRts | FilterKind::LpLocalRts)
+        matches!(
+            self,
+            FilterKind::LocalRts
+                | FilterKind::MatricialRts
+                | FilterKind::MarkovianRts
+                | FilterKind::SoftRts
+                | FilterKind::LpLocalRts
+        )
     }
 }
 
@@ -234,6 +252,17 @@ pub enum FilterParams {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         p_theta: Option<f64>,
     },
+    /// The Markovian filter's parameters (its smoother tunes the same ones).
+    #[serde(rename = "markovian-rts")]
+    MarkovianRts {
+        segments: Vec<SegmentModel>,
+        /// σ²e per joint, deg².
+        sigma2_e: Vec<f64>,
+        /// One ζ for the most reliable IMU, m/s².
+        zeta: f64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        p_theta: Option<f64>,
+    },
     Soft {
         segments: Vec<SoftSegmentModel>,
         #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -270,6 +299,7 @@ impl FilterParams {
             FilterParams::Soft { .. } => FilterKind::Soft,
             FilterParams::LocalRts { .. } => FilterKind::LocalRts,
             FilterParams::MatricialRts { .. } => FilterKind::MatricialRts,
+            FilterParams::MarkovianRts { .. } => FilterKind::MarkovianRts,
             FilterParams::LpLocal { .. } => FilterKind::LpLocal,
             FilterParams::SoftRts { .. } => FilterKind::SoftRts,
             FilterParams::LpLocalRts { .. } => FilterKind::LpLocalRts,
@@ -282,7 +312,7 @@ impl FilterParams {
             | FilterParams::Matricial { segments, .. }
             | FilterParams::LocalRts { segments, .. }
             | FilterParams::MatricialRts { segments, .. } => segments.len(),
-            FilterParams::Markovian { segments, .. } => segments.len(),
+            FilterParams::Markovian { segments, .. } | FilterParams::MarkovianRts { segments, .. } => segments.len(),
             FilterParams::Complementary { segments } => segments.len(),
             FilterParams::ComplementaryPi { segments } => segments.len(),
             FilterParams::Soft { segments, .. } | FilterParams::SoftRts { segments, .. } => segments.len(),
@@ -296,6 +326,7 @@ impl FilterParams {
             FilterParams::Local { p_theta, .. }
             | FilterParams::Matricial { p_theta, .. }
             | FilterParams::Markovian { p_theta, .. }
+            | FilterParams::MarkovianRts { p_theta, .. }
             | FilterParams::Soft { p_theta, .. }
             | FilterParams::SoftRts { p_theta, .. }
             | FilterParams::LpLocal { p_theta, .. }
@@ -334,7 +365,8 @@ impl FilterParams {
                     positive(&format!("segments[{i}].zeta"), s.zeta)?;
                 }
             }
-            FilterParams::Markovian { segments, sigma2_e, zeta, .. } => {
+            FilterParams::Markovian { segments, sigma2_e, zeta, .. }
+            | FilterParams::MarkovianRts { segments, sigma2_e, zeta, .. } => {
                 for (i, s) in segments.iter().enumerate() {
                     check_model(i, s)?;
                 }

@@ -218,7 +218,7 @@ impl FilterSpace {
     pub fn new(kind: FilterKind, segments: &[String], joints: &[String], bounds: &Bounds, tune_p_theta: bool) -> Self {
         let def = |name: String, (lo, hi): (f64, f64), scale| ParameterDef { name, lo, hi, scale };
         let mut p = Vec::new();
-        let sigma2_g = if kind == FilterKind::Markovian { bounds.markovian_sigma2_g } else { bounds.sigma2_g };
+        let sigma2_g = if kind.is_markovian() { bounds.markovian_sigma2_g } else { bounds.sigma2_g };
         let kalman_model = |p: &mut Vec<ParameterDef>, s: &str| {
             p.push(def(format!("{s}.sigma2_g"), sigma2_g, Scale::Log));
             p.push(def(format!("{s}.sigma2_bg"), bounds.sigma2_bg, Scale::Log));
@@ -232,7 +232,7 @@ impl FilterSpace {
                     p.push(def(format!("{s}.zeta"), bounds.zeta, Scale::Linear));
                 }
             }
-            FilterKind::Markovian => {
+            FilterKind::Markovian | FilterKind::MarkovianRts => {
                 for s in segments {
                     kalman_model(&mut p, s);
                 }
@@ -310,12 +310,16 @@ impl FilterSpace {
                     _ => FilterParams::MatricialRts { segments, p_theta },
                 }
             }
-            FilterKind::Markovian => FilterParams::Markovian {
-                segments: (0..n).map(|i| model(4 * i)).collect(),
-                sigma2_e: (0..self.joints.len()).map(|j| v[4 * n + j]).collect(),
-                zeta: v[4 * n + self.joints.len()],
-                p_theta,
-            },
+            FilterKind::Markovian | FilterKind::MarkovianRts => {
+                let segments = (0..n).map(|i| model(4 * i)).collect();
+                let sigma2_e = (0..self.joints.len()).map(|j| v[4 * n + j]).collect();
+                let zeta = v[4 * n + self.joints.len()];
+                if self.kind == FilterKind::Markovian {
+                    FilterParams::Markovian { segments, sigma2_e, zeta, p_theta }
+                } else {
+                    FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta }
+                }
+            }
             FilterKind::Complementary => FilterParams::Complementary {
                 segments: (0..n).map(|i| ComplementarySegment { kappa: v[2 * i], zeta: v[2 * i + 1] }).collect(),
             },
@@ -367,7 +371,8 @@ impl FilterSpace {
                     values.push(s.zeta);
                 }
             }
-            FilterParams::Markovian { segments, sigma2_e, zeta, .. } => {
+            FilterParams::Markovian { segments, sigma2_e, zeta, .. }
+            | FilterParams::MarkovianRts { segments, sigma2_e, zeta, .. } => {
                 for s in segments {
                     push_model(&mut values, s);
                 }

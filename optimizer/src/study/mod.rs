@@ -331,7 +331,7 @@ impl Study {
     fn check_filters(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
         let segments: Vec<String> = trials[0].segments.iter().map(|s| s.name.clone()).collect();
         let joints: Vec<String> = trials[0].joints.iter().map(|j| j.name.clone()).collect();
-        if config.filters.contains(&FilterKind::Markovian)
+        if config.filters.iter().any(|f| f.is_markovian())
             && let Some(why) = markovian_unsupported(&segments, &joints)
         {
             problems.push(ConfigProblem { field: "filters".into(), message: why });

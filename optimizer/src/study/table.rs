@@ -106,19 +106,9 @@ impl Table1 {
     /// complementary peers and the baselines (`("kalman", …)`, `("peers", …)`; an empty block
     /// is left out).
     pub fn blocks(&self) -> Vec<(&'static str, Vec<usize>)> {
-        const KALMAN: [&str; 9] = [
-            "local",
-            "matricial",
-            "markovian",
-            "soft",
-            "lp-local",
-            "local-rts",
-            "matricial-rts",
-            "soft-rts",
-            "lp-local-rts",
-        ];
+        let is_kalman = |method: &str| method.parse::<FilterKind>().is_ok_and(FilterKind::is_kalman);
         let (kalman, peers): (Vec<usize>, Vec<usize>) =
-            (0..self.columns.len()).partition(|&i| KALMAN.contains(&self.columns[i].method.as_str()));
+            (0..self.columns.len()).partition(|&i| is_kalman(&self.columns[i].method));
         [("kalman", kalman), ("peers", peers)].into_iter().filter(|(_, b)| !b.is_empty()).collect()
     }
 

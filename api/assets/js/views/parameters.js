@@ -11,7 +11,7 @@ import { get, getList } from "../api.js";
 import { choiceForm, h, fmt, fmtParam, label, selectField, tableBlock } from "../dom.js";
 import { COLORS, plot } from "../charts.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "soft-rts", "lp-local-rts"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "markovian-rts", "soft-rts", "lp-local-rts"];
 const COLUMNS = [
   ["sigma2_g", "σ²g (deg²/s)"],
   ["sigma2_bg", "σ²bg (deg²/s³)"],

@@ -4,7 +4,7 @@
 import { del, followEvents, get, getList, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge, tableBlock } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "soft-rts", "lp-local-rts"];
+const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "markovian-rts", "soft-rts", "lp-local-rts"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
 
 export async function render(root, _match, ctx) {
@@ -133,17 +133,20 @@ function newStudyForm(trials, ctx, onCreated) {
     }
   };
   // The filters the selected trial supports (SPEC §3): without joint sensors the Markovian
-  // filter is greyed out with the reason, as the service leaves it out of the default set.
+  // filter and its smoother are greyed out with the reason, as the service leaves the
+  // Markovian filter out of the default set.
   const filterBoxes = FILTERS.map((f) => h("input", { type: "checkbox", name: "filters", value: f, checked: ["local", "matricial", "markovian"].includes(f) }));
   const filterReason = h("div", { class: "small muted", dataset: { testid: "filter-reason" } });
   const fitFilters = () => {
     const trial = trials.find((t) => String(t.id) === trialSelect.value);
     const noJoints = !!trial && (trial.summary.joints || []).length === 0;
-    const markovian = filterBoxes[FILTERS.indexOf("markovian")];
-    markovian.disabled = noJoints;
-    if (noJoints) markovian.checked = false;
     const reason = noJoints ? "Markovian needs joint sensors; this trial has none." : "";
-    if (markovian.parentElement) markovian.parentElement.title = reason;
+    for (const name of ["markovian", "markovian-rts"]) {
+      const box = filterBoxes[FILTERS.indexOf(name)];
+      box.disabled = noJoints;
+      if (noJoints) box.checked = false;
+      if (box.parentElement) box.parentElement.title = reason;
+    }
     filterReason.textContent = reason;
   };
   trialSelect.addEventListener("change", () => {
