@@ -807,7 +807,7 @@ mod tests {
     }
 
     #[test]
-    fn the_default_filter_set_follows_the_trial_and_an_explicit_markovian_is_refused() {
+    fn the_default_filter_set_follows_the_trial_and_an_explicit_markovian_or_its_smoother_is_refused() {
         let no_joints = trial(43, 8.0, false);
         let protocol = Protocol { trim_s: 0.5, start_count: 2, window_s: Some(2.0), ..Protocol::default() };
         let config = StudyConfig { protocol, calibrations: vec!["cal1".into()], ..StudyConfig::default() };
@@ -817,7 +817,9 @@ mod tests {
         let with_joints = Study::new(vec![trial(44, 8.0, true)], config.clone()).unwrap();
         assert_eq!(with_joints.config.filters, FilterKind::DEFAULT);
         assert!(with_joints.setup_notes().is_empty());
-        let explicit = StudyConfig { filters: vec![FilterKind::Markovian], ..config };
-        assert_eq!(fields(Study::new(vec![no_joints], explicit).err().expect("refused")), ["filters"]);
+        for filter in [FilterKind::Markovian, FilterKind::MarkovianRts] {
+            let explicit = StudyConfig { filters: vec![filter], ..config.clone() };
+            assert_eq!(fields(Study::new(vec![no_joints.clone()], explicit).err().expect("refused")), ["filters"]);
+        }
     }
 }
