@@ -331,7 +331,7 @@ impl Study {
     fn check_filters(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
         let segments: Vec<String> = trials[0].segments.iter().map(|s| s.name.clone()).collect();
         let joints: Vec<String> = trials[0].joints.iter().map(|j| j.name.clone()).collect();
-        if config.filters.contains(&FilterKind::Markovian)
+        if config.filters.iter().any(|f| f.is_markovian())
             && let Some(why) = markovian_unsupported(&segments, &joints)
         {
             problems.push(ConfigProblem { field: "filters".into(), message: why });
@@ -819,7 +819,7 @@ mod tests {
     }
 
     #[test]
-    fn the_default_filter_set_follows_the_trial_and_an_explicit_markovian_is_refused() {
+    fn the_default_filter_set_follows_the_trial_and_an_explicit_markovian_or_its_smoother_is_refused() {
         let no_joints = trial(43, 8.0, false);
         let protocol = Protocol { trim_s: 0.5, start_count: 2, window_s: Some(2.0), ..Protocol::default() };
         let config = StudyConfig { protocol, calibrations: vec!["cal1".into()], ..StudyConfig::default() };
@@ -829,7 +829,9 @@ mod tests {
         let with_joints = Study::new(vec![trial(44, 8.0, true)], config.clone()).unwrap();
         assert_eq!(with_joints.config.filters, FilterKind::DEFAULT);
         assert!(with_joints.setup_notes().is_empty());
-        let explicit = StudyConfig { filters: vec![FilterKind::Markovian], ..config };
-        assert_eq!(fields(Study::new(vec![no_joints], explicit).err().expect("refused")), ["filters"]);
+        for filter in [FilterKind::Markovian, FilterKind::MarkovianRts] {
+            let explicit = StudyConfig { filters: vec![filter], ..config.clone() };
+            assert_eq!(fields(Study::new(vec![no_joints.clone()], explicit).err().expect("refused")), ["filters"]);
+        }
     }
 }
