@@ -15,6 +15,13 @@ use optimizer::study::{Initialisation, Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 use rayon::prelude::*;
 
+mod common;
+
+fn fail<T>(message: String) -> T {
+    eprintln!("{message}");
+    std::process::exit(2)
+}
+
 fn main() {
     let mut seeds: Vec<u64> = (1..=3).collect();
     let mut filters: Option<Vec<FilterKind>> = None;
@@ -23,17 +30,10 @@ fn main() {
     while let Some(arg) = args.next() {
         match arg.as_str() {
             "--seeds" => {
-                let v = args.next().expect("--seeds needs a value like 1-3");
-                let (lo, hi) = v.split_once('-').unwrap_or((&v, &v));
-                seeds = (lo.parse().expect("a seed")..=hi.parse().expect("a seed")).collect();
+                seeds = common::seeds(&args.next().expect("--seeds needs a value like 1-3")).unwrap_or_else(fail)
             }
             "--filters" => {
-                let v = args.next().expect("--filters needs a value");
-                filters = Some(if v == "all" {
-                    FilterKind::ALL.to_vec()
-                } else {
-                    v.split(',').map(|f| f.parse().expect("a filter name")).collect()
-                });
+                filters = Some(common::filters(&args.next().expect("--filters needs a value")).unwrap_or_else(fail))
             }
             other => dir = other.into(),
         }

@@ -17,6 +17,8 @@ use optimizer::ga::Cancellation;
 use optimizer::study::{Initialisation, Objective, Study, StudyConfig};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
+mod common;
+
 struct Args {
     dir: std::path::PathBuf,
     seeds: Vec<u64>,
@@ -46,23 +48,8 @@ fn parse() -> Result<Args, String> {
             "--seed-from-data" => {
                 a.seed_from_data = Some(value()?.parse().map_err(|e| format!("--seed-from-data: {e}"))?)
             }
-            "--filters" => {
-                let v = value()?;
-                a.filters = Some(if v == "all" {
-                    FilterKind::ALL.to_vec()
-                } else {
-                    v.split(',').map(|f| f.parse()).collect::<Result<_, _>>()?
-                })
-            }
-            "--seeds" => {
-                let v = value()?;
-                let (lo, hi) = v.split_once('-').unwrap_or((&v, &v));
-                let (lo, hi): (u64, u64) = (
-                    lo.parse().map_err(|e| format!("--seeds: {e}"))?,
-                    hi.parse().map_err(|e| format!("--seeds: {e}"))?,
-                );
-                a.seeds = (lo..=hi).collect();
-            }
+            "--filters" => a.filters = Some(common::filters(&value()?)?),
+            "--seeds" => a.seeds = common::seeds(&value()?)?,
             "--init" => {
                 a.inits = value()?
                     .split(',')
