@@ -92,6 +92,23 @@ async fn short_passes_upload_and_tune_as_subjects_with_the_numbers_of_an_in_proc
     for f in &files {
         ids.push(upload(&app, f).await);
     }
+    // Each trial says which filters it supports and why not, judged when read (the study
+    // form greys out the rest): no joints here, so neither Markovian filter.
+    let (_, trial) = app.get_json(&format!("/api/trials/{}", ids[0])).await;
+    let filters = trial["summary"]["filters"].as_array().expect("summary.filters");
+    assert_eq!(filters.len(), optimizer::filters::FilterKind::ALL.len(), "{trial}");
+    for f in filters {
+        let markovian = f["name"].as_str().unwrap().starts_with("markovian");
+        assert_eq!(f["supported"], json!(!markovian), "{f}");
+        if markovian {
+            assert_eq!(f["reason"], json!("the Markovian filter needs joint sensors and the trial has none"), "{f}");
+        } else {
+            assert!(f["reason"].is_null(), "{f}");
+        }
+    }
+    let (_, listed) = app.get_json("/api/trials").await;
+    let listed = listed.as_array().unwrap().iter().find(|t| t["id"] == json!(ids[0])).expect("listed");
+    assert_eq!(listed["summary"]["filters"], trial["summary"]["filters"]);
 
     // The default protocol does not fit them: refused at study creation, naming each trial.
     let (status, response) = app.post_json("/api/studies", &json!({"trials": ids})).await;

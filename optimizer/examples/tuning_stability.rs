@@ -5,8 +5,8 @@
 //!
 //! Run: `cargo build --release -p kftune-optimizer --example tuning_stability &&
 //!   target/release/examples/tuning_stability [--objective window|pooled] [--restarts K]
-//!   [--seed-from-data true|false] [--filters all|local,markovian,…] [--seeds 1-5]
-//!   [--init cold,warm] [TRIAL_DIR]`
+//!   [--seed-from-data true|false] [--tune-init cold|same] [--filters all|local,markovian,…]
+//!   [--seeds 1-5] [--init cold,warm] [TRIAL_DIR]`
 //! (default: the bundled trial, seeds 1–5, both initialisations, the configuration's
 //! defaults). It also prints the GA evaluations each study spends and its wall time.
 
@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use optimizer::filters::FilterKind;
 use optimizer::ga::Cancellation;
-use optimizer::study::{Initialisation, Objective, Study, StudyConfig};
+use optimizer::study::{Initialisation, Objective, Study, StudyConfig, TuneInit};
 use optimizer::trial::import::{ImportOptions, import_dir};
 
 mod common;
@@ -26,6 +26,7 @@ struct Args {
     objective: Option<Objective>,
     restarts: Option<usize>,
     seed_from_data: Option<bool>,
+    tune_init: Option<TuneInit>,
     filters: Option<Vec<FilterKind>>,
 }
 
@@ -37,6 +38,7 @@ fn parse() -> Result<Args, String> {
         objective: None,
         restarts: None,
         seed_from_data: None,
+        tune_init: None,
         filters: None,
     };
     let mut it = std::env::args().skip(1);
@@ -47,6 +49,13 @@ fn parse() -> Result<Args, String> {
             "--restarts" => a.restarts = Some(value()?.parse().map_err(|e| format!("--restarts: {e}"))?),
             "--seed-from-data" => {
                 a.seed_from_data = Some(value()?.parse().map_err(|e| format!("--seed-from-data: {e}"))?)
+            }
+            "--tune-init" => {
+                a.tune_init = Some(match value()?.as_str() {
+                    "cold" => TuneInit::Cold,
+                    "same" => TuneInit::Same,
+                    other => return Err(format!("--tune-init: expected cold or same, found {other:?}")),
+                })
             }
             "--filters" => a.filters = Some(common::filters(&value()?)?),
             "--seeds" => a.seeds = common::seeds(&value()?)?,
@@ -80,13 +89,15 @@ fn main() {
     let objective = args.objective.unwrap_or(base.objective);
     let restarts = args.restarts.unwrap_or(base.restarts);
     let seed_from_data = args.seed_from_data.unwrap_or(base.seed_from_data);
+    let tune_init = args.tune_init.unwrap_or(base.tune_init);
     let filters = args.filters.clone().unwrap_or(base.filters.clone());
     println!(
-        "trial {}, objective {}, {} restart(s), data seeding {}, seeds {:?}, population {}, {} generations",
+        "trial {}, objective {}, {} restart(s), data seeding {}, tuned on {} windows, seeds {:?}, population {}, {} generations",
         trial.name,
         objective.name(),
         restarts,
         if seed_from_data { "on" } else { "off" },
+        if tune_init == TuneInit::Cold { "cold" } else { "the study's own" },
         args.seeds,
         base.ga.population,
         base.ga.generations
@@ -104,6 +115,7 @@ fn main() {
                 objective,
                 restarts,
                 seed_from_data,
+                tune_init,
                 filters: filters.clone(),
                 ..StudyConfig::default()
             };

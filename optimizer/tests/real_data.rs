@@ -1059,3 +1059,282 @@ fn a_missing_data_set_skips_unless_required() {
         assert_eq!(real::shared_data_required(value.map(std::ffi::OsStr::new)), expected, "{value:?}");
     }
 }
+
+// ----------------------------------------------------------------------------------------
+// Tuning stability on the recordings (issue 12.1 and issue 13's cold and warm ratios)
+// ----------------------------------------------------------------------------------------
+
+/// One recording's tuning problem: the stretch the GA tunes on (cold, and the same scored
+/// samples warm for `tune_init same`) and the stretches the tuned filter is validated on,
+/// each cold and warm.
+struct TuningCase<'a> {
+    name: &'static str,
+    train: &'a PreparedInputs,
+    train_cold: Run,
+    train_warm: Run,
+    /// (inputs, cold run, warm run) of each validation stretch.
+    validations: Vec<(&'a PreparedInputs, Run, Run)>,
+    /// What each validation stretch is.
+    labels: Vec<String>,
+}
+
+/// How a filter is tuned in the stability measurement.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum TuningVariant {
+    /// The product's defaults for one window: one GA, unseeded, tuned cold.
+    Default,
+    /// Part of the initial population seeded from the recording's rests (`seed_from_data`).
+    DataSeeded,
+    /// The best training cost of three GA runs (`--restarts 3`); restart 0 is `Default`'s run.
+    Restarts3,
+    /// Tuned on the training stretch started warm (`--tune-init same`).
+    TunedWarm,
+}
+
+impl TuningVariant {
+    const ALL: [TuningVariant; 4] =
+        [TuningVariant::Default, TuningVariant::DataSeeded, TuningVariant::Restarts3, TuningVariant::TunedWarm];
+
+    fn name(self) -> &'static str {
+        match self {
+            TuningVariant::Default => "default",
+            TuningVariant::DataSeeded => "data-seeded",
+            TuningVariant::Restarts3 => "restarts 3",
+            TuningVariant::TunedWarm => "tuned warm",
+        }
+    }
+}
+
+/// The RMSE over the union of several scored stretches, each weighted by its samples.
+fn pooled_rmse(parts: &[(f64, usize)]) -> f64 {
+    let n: usize = parts.iter().map(|p| p.1).sum();
+    (parts.iter().map(|(r, k)| r * r * *k as f64).sum::<f64>() / n as f64).sqrt()
+}
+
+/// One tuned filter's figures: training RMSE and pooled validation RMSE, cold and warm, and
+/// the warm RMSE of each validation stretch.
+#[derive(Clone, Debug)]
+struct TunedFigures {
+    train: f64,
+    cold: f64,
+    warm: f64,
+    warm_parts: Vec<f64>,
+}
+
+/// Tune `kind` on `case` by `variant` with GA `config` and `seed`, and score it. Checks that
+/// the GA's best cost is the tuned filter's training RMSE (the cost the GA reports is what
+/// the filter scores) and that restarts keep the lowest training cost.
+fn tune_and_score(
+    case: &TuningCase,
+    kind: FilterKind,
+    variant: TuningVariant,
+    config: &GaConfig,
+    seed: u64,
+) -> TunedFigures {
+    let conv = Conventions::default();
+    let data = case.train;
+    let segments: Vec<String> = data.inputs.segments.iter().map(|s| s.name.clone()).collect();
+    let space = FilterSpace::new(kind, &segments, &[], &Bounds::default(), false);
+    let run = if variant == TuningVariant::TunedWarm { case.train_warm } else { case.train_cold };
+    let problem = FilterProblem { data, space: &space, conventions: conv, run };
+    let ga = GeneticAlgorithm::new(config.clone());
+    let rng = |restart: usize| SeededRng::derived(seed, &["real data", case.name, kind.name(), &restart.to_string()]);
+    let initial = match variant {
+        TuningVariant::DataSeeded => {
+            let physics = optimizer::study::physics::estimate(&data.inputs, case.name, "as recorded");
+            let refs: Vec<_> = physics.iter().collect();
+            let mut seeds_rng = SeededRng::derived(seed, &["real data seeds", case.name, kind.name()]);
+            let count = optimizer::study::physics::seeded_count(config.population);
+            let seeds =
+                optimizer::study::physics::seed_population(&space, &refs, data.inputs.dt, count, &mut seeds_rng);
+            assert!(!seeds.is_empty(), "{}: the rests estimate nothing for {}", case.name, kind.name());
+            seeds
+        }
+        _ => Vec::new(),
+    };
+    let restarts = if variant == TuningVariant::Restarts3 { 3 } else { 1 };
+    let outcomes: Vec<_> = (0..restarts)
+        .map(|r| ga.run(&problem, ga.init(&problem, rng(r), &initial), &mut NoObserver, &Cancellation::new()).state)
+        .collect();
+    let best = outcomes.iter().min_by(|a, b| a.best_cost.total_cmp(&b.best_cost)).expect("one run at least");
+    assert!(outcomes.iter().all(|o| best.best_cost <= o.best_cost), "the kept restart has the lowest training cost");
+    let params = space.params(&best.best_genes);
+    let train = evaluate(data, &params, &conv, case.train_cold).mean_rmse_deg;
+    let tuned_on = evaluate(data, &params, &conv, run).mean_rmse_deg;
+    assert!(
+        (tuned_on - best.best_cost).abs() <= 1e-9 * best.best_cost.max(1.0),
+        "{} {}: the GA's best cost {} is not the filter's training RMSE {tuned_on}",
+        case.name,
+        kind.name(),
+        best.best_cost
+    );
+    let score = |warm: bool| -> Vec<(f64, usize)> {
+        case.validations
+            .iter()
+            .map(|(d, cold, w)| {
+                let r = if warm { *w } else { *cold };
+                (evaluate(d, &params, &conv, r).mean_rmse_deg, r.scored_len())
+            })
+            .collect()
+    };
+    let warm_parts = score(true);
+    let figures = TunedFigures {
+        train,
+        cold: pooled_rmse(&score(false)),
+        warm: pooled_rmse(&warm_parts),
+        warm_parts: warm_parts.iter().map(|p| p.0).collect(),
+    };
+    assert!(
+        [figures.train, figures.cold, figures.warm].iter().all(|x| x.is_finite() && *x >= 0.0),
+        "{} {}: {figures:?}",
+        case.name,
+        kind.name()
+    );
+    figures
+}
+
+/// vqf's validation RMSE on each stretch of `case`, cold or warm.
+fn vqf_validation(case: &TuningCase, warm: bool) -> Vec<(f64, usize)> {
+    case.validations
+        .iter()
+        .map(|(d, cold, w)| {
+            let r = if warm { *w } else { *cold };
+            (evaluate_baseline(d, Baseline::Vqf, r).mean_rmse_deg, r.scored_len())
+        })
+        .collect()
+}
+
+/// Every filter a one-segment recording without joint sensors supports (`--filters all`
+/// on such a trial): not the Markovian filter (no joints) nor the Matricial one (one IMU).
+fn one_segment_filters() -> Vec<FilterKind> {
+    FilterKind::ALL.into_iter().filter(|k| k.supports(1, 0)).collect()
+}
+
+fn spread(xs: &[f64]) -> f64 {
+    xs.iter().copied().fold(f64::NEG_INFINITY, f64::max) - xs.iter().copied().fold(f64::INFINITY, f64::min)
+}
+
+/// Measure every filter × variant over `seeds` on `case` and print the table: training and
+/// validation RMSE (means over seeds), the seed spread (max − min) and the ratio to vqf.
+fn measure_tuning(
+    case: &TuningCase,
+    filters: &[FilterKind],
+    variants: &[TuningVariant],
+    config: &GaConfig,
+    seeds: &[u64],
+) {
+    let (vqf_cold, vqf_warm_parts) = (pooled_rmse(&vqf_validation(case, false)), vqf_validation(case, true));
+    let vqf_warm = pooled_rmse(&vqf_warm_parts);
+    let physics = optimizer::study::physics::estimate(&case.train.inputs, case.name, "as recorded");
+    println!("{}", optimizer::study::physics::to_text(&physics));
+    println!(
+        "{}: GA population {} × {} generations, seeds {:?}; validation pooled over {} stretch(es); vqf validates at {vqf_cold:.3} \
+         cold, {vqf_warm:.3} warm",
+        case.name,
+        config.population,
+        config.generations,
+        seeds,
+        case.validations.len()
+    );
+    let stretches: Vec<String> =
+        case.labels.iter().zip(&vqf_warm_parts).map(|(l, (v, _))| format!("{l} (vqf warm {v:.2})")).collect();
+    println!("  validation stretches: {}", stretches.join(" / "));
+    println!(
+        "  {:<17} {:<12} {:>7} {:>7} {:>7} {:>8} {:>7} {:>8} {:>7} {:>7} {:>7}   warm per stretch",
+        "filter", "variant", "train", "t.sprd", "cold", "c.sprd", "warm", "w.sprd", "gap", "c÷vqf", "w÷vqf"
+    );
+    for &kind in filters {
+        for &variant in variants {
+            let figures: Vec<TunedFigures> =
+                seeds.iter().map(|&s| tune_and_score(case, kind, variant, config, s)).collect();
+            let col = |f: fn(&TunedFigures) -> f64| figures.iter().map(f).collect::<Vec<f64>>();
+            let (train, cold, warm) = (col(|f| f.train), col(|f| f.cold), col(|f| f.warm));
+            let (mt, mc, mw) = (mean(train.iter().copied()), mean(cold.iter().copied()), mean(warm.iter().copied()));
+            let warm_parts: Vec<String> = (0..case.validations.len())
+                .map(|i| format!("{:.2}", mean(figures.iter().map(|f| f.warm_parts[i]))))
+                .collect();
+            println!(
+                "  {:<17} {:<12} {mt:>7.3} {:>7.3} {mc:>7.3} {:>8.3} {mw:>7.3} {:>8.3} {:>7.3} {:>7.2} {:>7.2}   {}",
+                kind.name(),
+                variant.name(),
+                spread(&train),
+                spread(&cold),
+                spread(&warm),
+                mc - mt,
+                mc / vqf_cold,
+                mw / vqf_warm,
+                warm_parts.join(" / ")
+            );
+        }
+    }
+}
+
+/// The gaitmap case: tuned on the left foot's first bout, validated on the other three
+/// bouts. Warm runs start at the recording's first sample (the subject standing still).
+fn gaitmap_case(feet: &[FootSetup]) -> TuningCase<'_> {
+    let left = feet.iter().find(|f| f.side == Side::Left).expect("a left foot");
+    let train_cold = FootSetup::bout_run(&left.bouts[0]);
+    let warm = |r: Run| Run { init: 0, ..r };
+    let (validations, labels) = feet
+        .iter()
+        .flat_map(|f| {
+            f.bouts.iter().enumerate().filter(move |(b, _)| !(f.side == Side::Left && *b == 0)).map(move |(b, bout)| {
+                let cold = FootSetup::bout_run(bout);
+                ((&f.data, cold, warm(cold)), format!("{} bout {}", f.side.name(), b + 1))
+            })
+        })
+        .unzip();
+    TuningCase {
+        name: "gaitmap-walk",
+        train: &left.data,
+        train_cold,
+        train_warm: warm(train_cold),
+        validations,
+        labels,
+    }
+}
+
+/// The broad-02 case: tuned on the first half of the scored movement, validated on the
+/// second. Warm runs start at the beginning of the first rest (4.4 s).
+fn broad_case(b: &BroadSetup) -> TuningCase<'_> {
+    let mid = (b.movement.start + b.planar_end) / 2;
+    let (train_cold, validation) = (Run::cold(b.movement.start, mid), Run::cold(mid, b.planar_end));
+    TuningCase {
+        name: "broad-02",
+        train: &b.data,
+        train_cold,
+        train_warm: Run { init: 0, ..train_cold },
+        validations: vec![(&b.data, validation, Run { init: 0, ..validation })],
+        labels: vec!["second half".into()],
+    }
+}
+
+/// The measurement itself, with the product's GA defaults, every IMU-only filter, every
+/// variant and seeds 1–5 (several minutes in release; the figures are in docs/real-data.md):
+/// `cargo test --release -p kftune-optimizer --test real_data -- --ignored --nocapture tuning_stability`.
+#[test]
+#[ignore = "a measurement of several minutes; run it with --ignored (docs/real-data.md)"]
+fn tuning_stability_on_the_recordings() {
+    let seeds = [1, 2, 3, 4, 5];
+    let config = GaConfig::default();
+    if let Some((_, feet)) = gaitmap_feet("tuning_stability_on_the_recordings") {
+        measure_tuning(&gaitmap_case(&feet), &one_segment_filters(), &TuningVariant::ALL, &config, &seeds);
+    }
+    if let Some(b) = broad("tuning_stability_on_the_recordings") {
+        measure_tuning(&broad_case(&b), &one_segment_filters(), &TuningVariant::ALL, &config, &seeds);
+    }
+}
+
+/// The same measurement's code on a small GA, so that it is exercised (and its checks run)
+/// on every test run.
+#[test]
+fn tuning_stability_measurement_runs_on_a_small_ga() {
+    let config = GaConfig { population: 16, generations: 6, ..GaConfig::default() };
+    let filters = [FilterKind::Local, FilterKind::LpLocalRts, FilterKind::ComplementaryPi];
+    if let Some((_, feet)) = gaitmap_feet("tuning_stability_measurement_runs_on_a_small_ga") {
+        measure_tuning(&gaitmap_case(&feet), &filters, &TuningVariant::ALL, &config, &[1, 2]);
+    }
+    if let Some(b) = broad("tuning_stability_measurement_runs_on_a_small_ga") {
+        measure_tuning(&broad_case(&b), &filters, &TuningVariant::ALL, &config, &[1]);
+    }
+}

@@ -188,3 +188,39 @@ fn configuration_problems_name_their_fields() {
     let Err(StudyError::Config(problems)) = Study::new(vec![bundled()], low_tau) else { panic!("accepted") };
     assert!(problems.iter().any(|p| p.field == "bounds.tau_g" && p.message.contains("sample period")), "{problems:?}");
 }
+
+#[test]
+fn a_one_segment_trial_leaves_the_matricial_filter_out_and_refuses_it_by_name() {
+    let mut trial = bundled();
+    trial.segments.truncate(1);
+    trial.joints.clear();
+    let kept = trial.segments[0].name.clone();
+    for c in &mut trial.calibrations {
+        c.file.imus.retain(|imu, _| *imu == kept);
+    }
+    let (filters, note) = optimizer::study::default_filters(std::slice::from_ref(&trial));
+    assert_eq!(filters, [FilterKind::Local, FilterKind::Complementary]);
+    let note = note.expect("a note saying what was left out");
+    assert!(note.contains("The Markovian filter is not in this study: it needs joint sensors"), "{note}");
+    assert!(note.contains("The Matricial filter is not in this study: it needs at least two segments"), "{note}");
+    let study = Study::new(vec![trial.clone()], small(&[FilterKind::Local], &["cal1"])).unwrap();
+    // The reason holds: on one segment the Matricial filter never reads the accelerometer,
+    // while the Local filter with the same parameters does.
+    let model = optimizer::filters::GatedSegmentModel {
+        model: optimizer::filters::SegmentModel { sigma2_g: 1.0, sigma2_bg: 0.01, tau_g: 10.0, sigma2_a: 10.0 },
+        zeta: 5.0,
+    };
+    let data = study.prepared(0, "cal1");
+    let run = Run::cold(0, data.inputs.segments[0].rate_deg_s.len());
+    let conv = optimizer::filters::Conventions::default();
+    let matricial = optimizer::filters::FilterParams::Matricial { segments: vec![model], p_theta: None };
+    let local = optimizer::filters::FilterParams::Local { segments: vec![model], p_theta: None };
+    assert_eq!(evaluate(data, &matricial, &conv, run).accel_fraction, 0.0);
+    assert!(evaluate(data, &local, &conv, run).accel_fraction > 0.1);
+    // Asked for by name, it is a problem naming the field, once for the filter and its smoother.
+    let config = small(&[FilterKind::Local, FilterKind::Matricial, FilterKind::MatricialRts], &["cal1"]);
+    let Err(StudyError::Config(problems)) = Study::new(vec![trial], config) else { panic!("accepted") };
+    assert_eq!(problems.len(), 1, "{problems:?}");
+    assert_eq!(problems[0].field, "filters");
+    assert!(problems[0].message.contains("the Matricial filter needs at least two segments"), "{problems:?}");
+}

@@ -125,5 +125,8 @@ fn every_documented_example_tunes_with_the_default_filters() {
         if m.joints.is_none() {
             assert!(result.evaluations.iter().all(|e| e.filter != optimizer::filters::FilterKind::Markovian), "{name}");
         }
+        if m.segments.len() < 2 {
+            assert!(result.evaluations.iter().all(|e| e.filter != optimizer::filters::FilterKind::Matricial), "{name}");
+        }
     }
 }

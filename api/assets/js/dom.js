@@ -213,6 +213,15 @@ export const FILTER_LABELS = {
   vqf: "VQF",
 };
 
+/** The untuned baselines, reported beside the filters. */
+export const BASELINES = ["gyro-only", "accel-only", "vqf"];
+
+/** Whether a method is a baseline rather than a tuned filter. */
+export const isBaseline = (method) => BASELINES.includes(method);
+
+/** The tuned filters in display order (every filter has a label above). */
+export const TUNED_FILTERS = Object.keys(FILTER_LABELS).filter((m) => !isBaseline(m));
+
 export function label(method) {
   return FILTER_LABELS[method] || method;
 }

@@ -164,10 +164,10 @@ impl CsvTable {
 fn csv_table(result: &ResultParts, table: CsvTable) -> Result<Vec<u8>, ApiError> {
     match table {
         CsvTable::Results => to_csv(&result.results),
-        CsvTable::Evaluations => to_csv(&evaluation_rows(&result)),
+        CsvTable::Evaluations => to_csv(&evaluation_rows(result)),
         CsvTable::Baselines => to_csv(&result.baselines),
-        CsvTable::Parameters => to_csv(&parameter_rows(&result)),
-        CsvTable::Convergence => to_csv(&convergence_rows(&result)),
+        CsvTable::Parameters => to_csv(&parameter_rows(result)),
+        CsvTable::Convergence => to_csv(&convergence_rows(result)),
         CsvTable::Statistics => {
             let filters = &result.statistics.filters;
             to_csv(&anova_cells(&result.evaluations, &result.trials, filters, result.statistics.calibration_factor))

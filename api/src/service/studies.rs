@@ -93,7 +93,7 @@ pub(crate) async fn create(
         serde_json::to_string(&config).map_err(|e| ApiError::Internal(format!("serialising the config: {e}")))?;
     let new = NewStudy { config_json, text, trial_ids, runs, generations_per_run: config.ga.generations as i64 };
     let study = match state.store.create_study(new).await? {
-        CreateStudyOutcome::Created(s) => s,
+        CreateStudyOutcome::Created(s) => *s,
         CreateStudyOutcome::UnknownTrial { position, id } => {
             return Err(ApiError::invalid_study([(format!("trials[{position}]"), format!("no trial with id {id}"))]));
         }

@@ -79,16 +79,41 @@ pub(crate) async fn create(state: &AppState, submission: Submission) -> Result<T
         .map_err(|e| ApiError::Internal(format!("serialising the trial: {e}")))?;
     let record = state.store.insert_trial(new).await?;
     tracing::info!(trial_id = record.id, name = %record.name, "trial stored");
-    Ok(record)
+    Ok(with_filter_support(record))
+}
+
+/// The record as served: its stored summary plus `filters`, every filter with whether the
+/// trial supports it and why not (`optimizer::study::filter_support`). Computed from the
+/// summary's segments and joints when read, not stored, so trials stored before a rule
+/// changed are judged by today's rules.
+fn with_filter_support(mut record: TrialRecord) -> TrialRecord {
+    let names = |key: &str| -> Vec<String> {
+        record.summary[key]
+            .as_array()
+            .map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect())
+            .unwrap_or_default()
+    };
+    let (segments, joints) = (names("segments"), names("joints"));
+    let filters: Vec<Value> = optimizer::study::filter_support(&segments, &joints)
+        .into_iter()
+        .map(|(kind, reason)| json!({"name": kind.name(), "supported": reason.is_none(), "reason": reason}))
+        .collect();
+    if let Some(summary) = record.summary.as_object_mut() {
+        summary.insert("filters".into(), Value::Array(filters));
+    }
+    record
 }
 
 /// Page `page` of the list, oldest first.
 pub(crate) async fn list(state: &AppState, page: super::Page) -> Result<super::Paged<TrialRecord>, ApiError> {
-    Ok(state.store.list_trials(page).await?)
+    let mut paged = state.store.list_trials(page).await?;
+    paged.items = paged.items.into_iter().map(with_filter_support).collect();
+    Ok(paged)
 }
 
 pub(crate) async fn get(state: &AppState, id: i64) -> Result<TrialRecord, ApiError> {
-    state.store.get_trial(id).await?.ok_or_else(|| ApiError::NotFound(format!("no trial {id}")))
+    let record = state.store.get_trial(id).await?.ok_or_else(|| ApiError::NotFound(format!("no trial {id}")))?;
+    Ok(with_filter_support(record))
 }
 
 /// Delete a trial no study uses (409 naming the studies that do: their results refer to it).

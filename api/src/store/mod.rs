@@ -220,7 +220,7 @@ pub struct NewStudy {
 /// Why a study could not be created.
 #[derive(Debug)]
 pub enum CreateStudyOutcome {
-    Created(StudyRecord),
+    Created(Box<StudyRecord>),
     /// A trial id that does not exist (deleted meanwhile): its position in the request.
     UnknownTrial {
         position: usize,
@@ -506,7 +506,7 @@ where
     };
     let rows = bound(page_sql).bind(page.sql_limit()).bind(page.sql_offset()).fetch_all(pool).await?;
     let count = async { sqlx::Row::try_get::<i64, _>(&bound(count_sql).fetch_one(pool).await?, 0) };
-    paged(rows, |row| self::rows::parameter_row(row), count).await
+    paged(rows, self::rows::parameter_row, count).await
 }
 
 /// The service's storage.

@@ -340,7 +340,7 @@ impl Store for SqliteStore {
             .await?;
         let record = fetch_study(&mut *tx, study_id).await?.expect("the study was just inserted");
         tx.commit().await?;
-        Ok(CreateStudyOutcome::Created(record))
+        Ok(CreateStudyOutcome::Created(Box::new(record)))
     }
 
     async fn list_studies(&self, page: Page) -> StoreResult<Paged<StudyRecord>> {

@@ -85,11 +85,26 @@ impl FilterKind {
         }
     }
 
-    /// Whether the filter can run on a trial with `segments` segments and `joints` joints
-    /// (the Markovian filter and its smoother need joints and at most
-    /// `MARKOVIAN_MAX_SEGMENTS` segments).
+    /// Whether the filter can run on a trial with `segments` segments and `joints` joints:
+    /// the Markovian filter and its smoother need joints and at most
+    /// `MARKOVIAN_MAX_SEGMENTS` segments; the Matricial filter and its smoother need two
+    /// segments, because they update only when at least two IMUs are reliable (SPEC §6), so
+    /// on one segment they would be gyro-only.
     pub fn supports(self, segments: usize, joints: usize) -> bool {
-        !self.is_markovian() || (joints > 0 && segments <= super::kernels::MARKOVIAN_MAX_SEGMENTS)
+        match self {
+            FilterKind::Markovian | FilterKind::MarkovianRts => {
+                joints > 0 && segments <= super::kernels::MARKOVIAN_MAX_SEGMENTS
+            }
+            FilterKind::Matricial | FilterKind::MatricialRts => segments >= 2,
+            FilterKind::Local
+            | FilterKind::Complementary
+            | FilterKind::ComplementaryPi
+            | FilterKind::Soft
+            | FilterKind::LpLocal
+            | FilterKind::LocalRts
+            | FilterKind::SoftRts
+            | FilterKind::LpLocalRts => true,
+        }
     }
 
     /// The Markovian filter or its smoother: the filters that read the joint sensors.

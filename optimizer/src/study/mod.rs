@@ -124,37 +124,57 @@ fn is_default_filter_set(filters: &[FilterKind]) -> bool {
     filters == FilterKind::DEFAULT
 }
 
-/// Why the Markovian filter cannot run on trials with these segments and joints, if it cannot.
-fn markovian_unsupported(segments: &[String], joints: &[String]) -> Option<String> {
-    if joints.is_empty() {
-        Some("the Markovian filter needs joint sensors and the trial has none".into())
-    } else if segments.len() > crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS {
-        Some(format!(
-            "the Markovian filter supports at most {} segments, the trial has {}",
+/// Why `kind` cannot run on trials with these segments and joints, if it cannot (the rule
+/// [`FilterKind::supports`] states, in words). Each reason starts "the X filter".
+fn unsupported(kind: FilterKind, segments: &[String], joints: &[String]) -> Option<String> {
+    if kind.supports(segments.len(), joints.len()) {
+        return None;
+    }
+    // Only the Markovian and Matricial filters (and their smoothers) have requirements.
+    let family = if kind.is_markovian() { "Markovian" } else { "Matricial" };
+    Some(if kind.is_markovian() && joints.is_empty() {
+        format!("the {family} filter needs joint sensors and the trial has none")
+    } else if kind.is_markovian() {
+        format!(
+            "the {family} filter supports at most {} segments, the trial has {}",
             crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS,
             segments.len()
-        ))
+        )
     } else {
-        None
-    }
+        // The Matricial filter updates only when at least two IMUs are reliable (SPEC §6).
+        format!(
+            "the {family} filter needs at least two segments (it updates only when two IMUs are reliable, so on {} \
+             it would never read an accelerometer), the trial has {}",
+            if segments.len() == 1 { "one" } else { "none" },
+            segments.len()
+        )
+    })
 }
 
-/// The filters a study of `trials` tunes when none were chosen: every filter the trials
-/// support (SPEC §3: no joint sensors → no Markovian). Also the reason for anything left out.
+/// Every filter (`FilterKind::ALL`, in order) with the reason it cannot run on trials with
+/// these segments and joints, `None` where it can: what the dashboard's study form offers.
+pub fn filter_support(segments: &[String], joints: &[String]) -> Vec<(FilterKind, Option<String>)> {
+    FilterKind::ALL.into_iter().map(|k| (k, unsupported(k, segments, joints))).collect()
+}
+
+/// The filters a study of `trials` tunes when none were chosen: every filter of the default
+/// set the trials support (SPEC §3: no joint sensors → no Markovian; one segment → no
+/// Matricial). Also the reasons for anything left out.
 pub fn default_filters(trials: &[Trial]) -> (Vec<FilterKind>, Option<String>) {
     let Some(first) = trials.first() else { return (FilterKind::DEFAULT.to_vec(), None) };
     let segments: Vec<String> = first.segments.iter().map(|s| s.name.clone()).collect();
     let joints: Vec<String> = first.joints.iter().map(|j| j.name.clone()).collect();
-    match markovian_unsupported(&segments, &joints) {
-        None => (FilterKind::DEFAULT.to_vec(), None),
-        Some(why) => (
-            FilterKind::DEFAULT.iter().copied().filter(|f| *f != FilterKind::Markovian).collect(),
-            Some(format!(
-                "The Markovian filter is not in this study: {}.",
-                why.replacen("the Markovian filter ", "it ", 1)
-            )),
-        ),
+    let (mut kept, mut notes) = (Vec::new(), Vec::new());
+    for kind in FilterKind::DEFAULT {
+        match unsupported(kind, &segments, &joints) {
+            None => kept.push(kind),
+            Some(why) => {
+                let (title, reason) = why.split_once(" filter ").expect("every reason starts \"the X filter\"");
+                notes.push(format!("The {} filter is not in this study: it {reason}.", &title["the ".len()..]))
+            }
+        }
     }
+    (kept, (!notes.is_empty()).then(|| notes.join(" ")))
 }
 
 impl Study {
@@ -331,9 +351,14 @@ impl Study {
     fn check_filters(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
         let segments: Vec<String> = trials[0].segments.iter().map(|s| s.name.clone()).collect();
         let joints: Vec<String> = trials[0].joints.iter().map(|j| j.name.clone()).collect();
-        if config.filters.iter().any(|f| f.is_markovian())
-            && let Some(why) = markovian_unsupported(&segments, &joints)
-        {
+        // A filter and its smoother share a reason; it is reported once.
+        let mut reasons: Vec<String> = Vec::new();
+        for why in config.filters.iter().filter_map(|&f| unsupported(f, &segments, &joints)) {
+            if !reasons.contains(&why) {
+                reasons.push(why);
+            }
+        }
+        for why in reasons {
             problems.push(ConfigProblem { field: "filters".into(), message: why });
         }
     }

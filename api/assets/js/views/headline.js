@@ -3,7 +3,7 @@
 // result's confidence — from the result's verdict (SPEC §16). A result without a verdict
 // (computed before it existed) falls back to Table 1's mean row and its SD, and says so.
 
-import { fmt, h, label } from "../dom.js";
+import { fmt, h, label, isBaseline } from "../dom.js";
 
 /** The headline for `result` (the whole StudyResult) of study `id`. */
 export function headline(result, id) {
@@ -73,7 +73,6 @@ function fromVerdict(v, id) {
 
 function fromTable1(t) {
   const row = t && t.rows.find((r) => r.label === "mean");
-  const isBaseline = (m) => m === "gyro-only" || m === "accel-only" || m === "vqf";
   let best = null;
   (row ? row.cells : []).forEach((cell, i) => {
     const col = t.columns[i];

@@ -8,10 +8,9 @@
 // /api/parameters`, filterable).
 
 import { get, getList } from "../api.js";
-import { choiceForm, h, fmt, fmtParam, label, selectField, tableBlock } from "../dom.js";
+import { choiceForm, h, fmt, fmtParam, label, selectField, tableBlock, TUNED_FILTERS } from "../dom.js";
 import { COLORS, plot } from "../charts.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "markovian-rts", "soft-rts", "lp-local-rts"];
 const COLUMNS = [
   ["sigma2_g", "σ²g (deg²/s)"],
   ["sigma2_bg", "σ²bg (deg²/s³)"],
@@ -51,7 +50,7 @@ export async function renderAll(root, _match, ctx) {
   const form = choiceForm(
     "#/parameters",
     { dataset: { testid: "parameter-filter" } },
-    selectField("filter", FILTERS.map((f) => [f, label(f)]), q.get("filter") || "", all),
+    selectField("filter", TUNED_FILTERS.map((f) => [f, label(f)]), q.get("filter") || "", all),
     selectField("calibration", calibrations.map((c) => [c, c]), q.get("calibration") || "", all),
     selectField("segment", segmentNames.map((s) => [s, s]), segment, all),
     selectField("trial", trials.map((t) => [t.id, `${t.id}: ${t.name}`]), q.get("trial") || "", all),

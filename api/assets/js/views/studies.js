@@ -4,7 +4,8 @@
 import { del, followEvents, get, getList, post } from "../api.js";
 import { errorBox, fmtTime, h, label, stateBadge, tableBlock } from "../dom.js";
 
-const FILTERS = ["local", "matricial", "markovian", "complementary", "complementary-pi", "soft", "lp-local", "local-rts", "matricial-rts", "markovian-rts", "soft-rts", "lp-local-rts"];
+/** Checked when the form opens (where the trial supports them). */
+const DEFAULT_CHECKED = ["local", "matricial", "markovian"];
 const TERMINAL = new Set(["completed", "failed", "cancelled"]);
 
 export async function render(root, _match, ctx) {
@@ -132,22 +133,28 @@ function newStudyForm(trials, ctx, onCreated) {
       calibrations.append(h("label", { title: c.protocol }, h("input", { type: "checkbox", name: "calibrations", value: c.name, checked: true }), c.name));
     }
   };
-  // The filters the selected trial supports (SPEC §3): without joint sensors the Markovian
-  // filter and its smoother are greyed out with the reason, as the service leaves the
-  // Markovian filter out of the default set.
-  const filterBoxes = FILTERS.map((f) => h("input", { type: "checkbox", name: "filters", value: f, checked: ["local", "matricial", "markovian"].includes(f) }));
+  // The filters the selected trial supports (SPEC §3), as the service judges them: each trial
+  // summary lists every filter with `supported` and the `reason` when not (no joint sensors:
+  // no Markovian; one segment: no Matricial). Unsupported ones are greyed out with the reason.
+  const support = (trial) => new Map(((trial && trial.summary.filters) || []).map((f) => [f.name, f]));
+  const names = [...support(trials[0]).keys()];
+  const filterBoxes = names.map((f) => h("input", { type: "checkbox", name: "filters", value: f, checked: DEFAULT_CHECKED.includes(f) }));
   const filterReason = h("div", { class: "small muted", dataset: { testid: "filter-reason" } });
   const fitFilters = () => {
-    const trial = trials.find((t) => String(t.id) === trialSelect.value);
-    const noJoints = !!trial && (trial.summary.joints || []).length === 0;
-    const reason = noJoints ? "Markovian needs joint sensors; this trial has none." : "";
-    for (const name of ["markovian", "markovian-rts"]) {
-      const box = filterBoxes[FILTERS.indexOf(name)];
-      box.disabled = noJoints;
-      if (noJoints) box.checked = false;
-      if (box.parentElement) box.parentElement.title = reason;
-    }
-    filterReason.textContent = reason;
+    const filters = support(trials.find((t) => String(t.id) === trialSelect.value));
+    const reasons = [];
+    names.forEach((name, i) => {
+      const f = filters.get(name);
+      const unsupported = !!f && !f.supported;
+      const box = filterBoxes[i];
+      box.disabled = unsupported;
+      if (unsupported) box.checked = false;
+      else if (box.dataset.wasDisabled) box.checked = DEFAULT_CHECKED.includes(name);
+      box.dataset.wasDisabled = unsupported ? "1" : "";
+      if (box.parentElement) box.parentElement.title = unsupported ? f.reason : "";
+      if (unsupported && !reasons.includes(f.reason)) reasons.push(f.reason);
+    });
+    filterReason.textContent = reasons.map((r) => r.charAt(0).toUpperCase() + r.slice(1) + ".").join(" ");
   };
   trialSelect.addEventListener("change", () => {
     fillCalibrations();
@@ -219,7 +226,7 @@ function newStudyForm(trials, ctx, onCreated) {
     h("label", {}, "Name", h("input", { name: "name", maxlength: 200, size: 28, placeholder: "optional" })),
     h("label", {}, "Notes", h("textarea", { name: "notes", rows: 1, cols: 36, maxlength: 10000, placeholder: "optional" })),
     h("label", {}, "Trial", trialSelect),
-    h("fieldset", {}, h("legend", {}, "Filters"), FILTERS.map((f, i) => h("label", {}, filterBoxes[i], label(f))), filterReason),
+    h("fieldset", {}, h("legend", {}, "Filters"), names.map((f, i) => h("label", {}, filterBoxes[i], label(f))), filterReason),
     calibrations,
     protocol,
     number("population", 60, 4),

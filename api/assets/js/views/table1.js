@@ -4,7 +4,7 @@
 // RMSE of each row is bold.
 
 import { get } from "../api.js";
-import { fmt, h, label, tableBlock } from "../dom.js";
+import { fmt, h, label, tableBlock, isBaseline } from "../dom.js";
 
 export async function render(root, { id }, ctx) {
   const { table1 } = await get(`/api/studies/${id}/results`, ctx);
@@ -26,7 +26,6 @@ function table(t) {
     if (last && last.method === c.method) last.span += 1;
     else methods.push({ method: c.method, span: 1 });
   }
-  const isBaseline = (m) => m === "gyro-only" || m === "accel-only" || m === "vqf";
   const thead = h(
     "thead",
     {},
