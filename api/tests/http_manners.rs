@@ -6,7 +6,6 @@ mod common;
 use std::io::Read;
 
 use common::*;
-use futures::StreamExt;
 use serde_json::{Value, json};
 
 async fn get(app: &TestApp, path: &str, headers: &[(&str, &str)]) -> reqwest::Response {
@@ -166,33 +165,15 @@ fn sequence(id: &str) -> (i64, i64, u8) {
 
 /// The events of an SSE response: (id, name, data) until the stream ends or `count` arrived.
 async fn sse(response: reqwest::Response, count: usize) -> Vec<(String, String, Value)> {
-    let mut stream = response.bytes_stream();
-    let mut buffer = String::new();
-    let mut events = Vec::new();
-    while let Some(chunk) = stream.next().await {
-        buffer.push_str(&String::from_utf8_lossy(&chunk.unwrap()));
-        while let Some(end) = buffer.find("\n\n") {
-            let block: String = buffer.drain(..end + 2).collect();
-            let (mut id, mut name, mut data) = (None, String::new(), String::new());
-            for line in block.lines() {
-                if let Some(v) = line.strip_prefix("id:") {
-                    id = Some(v.trim().to_string());
-                } else if let Some(v) = line.strip_prefix("event:") {
-                    name = v.trim().to_string();
-                } else if let Some(v) = line.strip_prefix("data:") {
-                    data.push_str(v.trim());
-                }
-            }
-            if data.is_empty() {
-                continue;
-            }
-            events.push((id.expect("every event has an id"), name, serde_json::from_str(&data).unwrap()));
-            if events.len() == count {
-                return events;
-            }
-        }
-    }
-    events
+    let mut seen = 0;
+    read_events(response, |_| {
+        seen += 1;
+        seen == count
+    })
+    .await
+    .into_iter()
+    .map(|e| (e.id.expect("every event has an id"), e.name, e.data))
+    .collect()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -161,6 +161,48 @@ impl TestApp {
     }
 }
 
+/// One server-sent event: its id (if it has one), name (`message` when unnamed) and data.
+#[derive(Clone, Debug)]
+pub struct SseEvent {
+    pub id: Option<String>,
+    pub name: String,
+    pub data: Value,
+}
+
+/// The events of an SSE response, until the stream ends or `stop(event)` is true (the
+/// event that stopped it included). Blocks without data (keep-alive comments) are skipped.
+pub async fn read_events(response: reqwest::Response, mut stop: impl FnMut(&SseEvent) -> bool) -> Vec<SseEvent> {
+    let mut stream = response.bytes_stream();
+    let mut buffer = String::new();
+    let mut events = Vec::new();
+    while let Some(chunk) = stream.next().await {
+        buffer.push_str(&String::from_utf8_lossy(&chunk.unwrap()));
+        while let Some(end) = buffer.find("\n\n") {
+            let block: String = buffer.drain(..end + 2).collect();
+            let (mut id, mut name, mut data) = (None, "message".to_string(), String::new());
+            for line in block.lines() {
+                if let Some(v) = line.strip_prefix("id:") {
+                    id = Some(v.trim().to_string());
+                } else if let Some(v) = line.strip_prefix("event:") {
+                    name = v.trim().to_string();
+                } else if let Some(v) = line.strip_prefix("data:") {
+                    data.push_str(v.trim());
+                }
+            }
+            if data.is_empty() {
+                continue;
+            }
+            let event = SseEvent { id, name, data: serde_json::from_str(&data).unwrap() };
+            let done = stop(&event);
+            events.push(event);
+            if done {
+                return events;
+            }
+        }
+    }
+    events
+}
+
 /// Read server-sent events from `url` until the stream ends or `stop(event, data)` is true.
 pub async fn follow_events(
     client: &reqwest::Client,
@@ -170,34 +212,7 @@ pub async fn follow_events(
     let response = client.get(url).send().await.unwrap();
     assert_eq!(response.status().as_u16(), 200);
     assert!(response.headers()["content-type"].to_str().unwrap().starts_with("text/event-stream"));
-    let mut stream = response.bytes_stream();
-    let mut buffer = String::new();
-    let mut events = Vec::new();
-    while let Some(chunk) = stream.next().await {
-        buffer.push_str(&String::from_utf8_lossy(&chunk.unwrap()));
-        while let Some(end) = buffer.find("\n\n") {
-            let block: String = buffer.drain(..end + 2).collect();
-            let mut name = "message".to_string();
-            let mut data = String::new();
-            for line in block.lines() {
-                if let Some(n) = line.strip_prefix("event:") {
-                    name = n.trim().to_string();
-                } else if let Some(d) = line.strip_prefix("data:") {
-                    data.push_str(d.trim());
-                }
-            }
-            if data.is_empty() {
-                continue; // keep-alive comment
-            }
-            let value: Value = serde_json::from_str(&data).unwrap();
-            let done = stop(&name, &value);
-            events.push((name, value));
-            if done {
-                return events;
-            }
-        }
-    }
-    events
+    read_events(response, |e| stop(&e.name, &e.data)).await.into_iter().map(|e| (e.name, e.data)).collect()
 }
 
 /// What `kftune tune` computes for the bundled trial and `config`, as JSON.
