@@ -629,47 +629,73 @@ fn rts_smoothers_match_the_dense_forward_backward_reference() {
     }
 }
 
-#[test]
-fn rts_smoothing_improves_on_the_causal_filter_it_smooths() {
-    let inputs = common::synthetic_inputs(16, 4, 3000);
-    let data = PreparedInputs::new(inputs.clone());
-    let mut rng = SeededRng::new(29, 0);
-    let conv = Conventions::default();
-    let run = Run { init: 0, score_start: 500, end: 3000 };
-    for _ in 0..5 {
-        let FilterParams::Local { segments, .. } = random_params(FilterKind::Local, &mut rng, &inputs) else {
-            unreachable!("random Local parameters")
-        };
-        for (causal, smoothed) in [
-            (
-                FilterParams::Local { segments: segments.clone(), p_theta: None },
-                FilterParams::LocalRts { segments: segments.clone(), p_theta: None },
-            ),
-            (
-                FilterParams::Matricial { segments: segments.clone(), p_theta: None },
-                FilterParams::MatricialRts { segments: segments.clone(), p_theta: None },
-            ),
-        ] {
-            let (c, s) = (evaluate(&data, &causal, &conv, run), evaluate(&data, &smoothed, &conv, run));
-            assert!(
-                s.mean_rmse_deg < c.mean_rmse_deg,
-                "{}: smoothed {} ≥ causal {}",
-                smoothed.kind(),
-                s.mean_rmse_deg,
-                c.mean_rmse_deg
-            );
-            // The same updates: the smoother reports the forward pass's accelerometer use.
-            assert_eq!(s.accel_fraction, c.accel_fraction);
+/// The smoother of `causal`'s filter with the same parameter values (`local` → `local-rts`, …).
+fn smoother_of(causal: FilterParams) -> FilterParams {
+    match causal {
+        FilterParams::Local { segments, p_theta } => FilterParams::LocalRts { segments, p_theta },
+        FilterParams::Matricial { segments, p_theta } => FilterParams::MatricialRts { segments, p_theta },
+        FilterParams::Markovian { segments, sigma2_e, zeta, p_theta } => {
+            FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta }
         }
+        FilterParams::Soft { segments, p_theta } => FilterParams::SoftRts { segments, p_theta },
+        FilterParams::LpLocal { segments, p_theta } => FilterParams::LpLocalRts { segments, p_theta },
+        other => unreachable!("{} has no smoother", other.kind()),
     }
 }
 
-/// `markovian-rts` with the parameters of `markovian` (the same values, the smoother's kind).
-fn markovian_smoother_of(causal: &FilterParams) -> FilterParams {
-    let FilterParams::Markovian { segments, sigma2_e, zeta, p_theta } = causal.clone() else {
-        unreachable!("Markovian parameters")
-    };
-    FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta }
+/// The causal filter of `smoother` with the same parameter values (the inverse of
+/// [`smoother_of`]).
+fn causal_of(smoother: FilterParams) -> FilterParams {
+    match smoother {
+        FilterParams::LocalRts { segments, p_theta } => FilterParams::Local { segments, p_theta },
+        FilterParams::MatricialRts { segments, p_theta } => FilterParams::Matricial { segments, p_theta },
+        FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta } => {
+            FilterParams::Markovian { segments, sigma2_e, zeta, p_theta }
+        }
+        FilterParams::SoftRts { segments, p_theta } => FilterParams::Soft { segments, p_theta },
+        FilterParams::LpLocalRts { segments, p_theta } => FilterParams::LpLocal { segments, p_theta },
+        other => unreachable!("{} is not a smoother", other.kind()),
+    }
+}
+
+/// Smoothing also uses the accelerometer updates after each sample, so with the causal
+/// filter's own parameters every smoother scores below it (random parameters on a long
+/// synthetic run, scored after a warm-up), with the same accelerometer use (the forward pass
+/// is the causal filter's).
+#[test]
+fn every_smoother_improves_on_the_causal_filter_it_smooths() {
+    let conv = Conventions::default();
+    let run = Run { init: 0, score_start: 500, end: 3000 };
+    let mut covered = Vec::new();
+    // (inputs seed, parameter seed, draws per filter, causal filters).
+    for (inputs_seed, rng_seed, draws, kinds) in [
+        (16, 29, 5, &[FilterKind::Local, FilterKind::Matricial][..]),
+        (73, 79, 5, &[FilterKind::Markovian][..]),
+        (43, 47, 4, &[FilterKind::Soft, FilterKind::LpLocal][..]),
+    ] {
+        let inputs = common::synthetic_inputs(inputs_seed, 4, 3000);
+        let data = PreparedInputs::new(inputs.clone());
+        let mut rng = SeededRng::new(rng_seed, 0);
+        for &kind in kinds {
+            for _ in 0..draws {
+                let causal = random_params(kind, &mut rng, &inputs);
+                let smoother = smoother_of(causal.clone());
+                let (c, s) = (evaluate(&data, &causal, &conv, run), evaluate(&data, &smoother, &conv, run));
+                assert!(
+                    s.mean_rmse_deg < c.mean_rmse_deg,
+                    "{}: smoothed {} ≥ causal {}",
+                    smoother.kind(),
+                    s.mean_rmse_deg,
+                    c.mean_rmse_deg
+                );
+                assert_eq!(s.accel_fraction, c.accel_fraction, "{}", smoother.kind());
+            }
+            covered.push(kind);
+        }
+    }
+    let with_smoothers: Vec<FilterKind> =
+        FilterKind::ALL.into_iter().filter(|k| k.is_kalman() && !k.is_smoother()).collect();
+    assert_eq!(covered, with_smoothers, "every Kalman filter's smoother is checked");
 }
 
 /// The full-matrix smoother against the textbook one (`dense::markovian_rts`: the dense
@@ -695,21 +721,13 @@ fn markovian_rts_matches_the_dense_forward_backward_reference() {
                 worst = worst.max(diff);
                 assert!(diff < 1e-9, "{segments} segments {unreliable:?} trial {trial}: differ by {diff:e}°");
                 // The forward pass's update flags: those of the causal filter.
-                let causal = dense::run(&inputs, &markovian_causal_of(&params), &conv, init, end, false);
+                let causal = dense::run(&inputs, &causal_of(params.clone()), &conv, init, end, false);
                 assert_eq!(tr.accel_mask, causal.accel_mask, "{segments} segments {unreliable:?} trial {trial}");
             }
         }
     }
     eprintln!("markovian-rts: worst |kernel − dense| = {worst:e}°");
     assert!(worst > 0.0, "the reference is computed independently, so it differs in the last bits");
-}
-
-/// `markovian` with the parameters of `markovian-rts`.
-fn markovian_causal_of(smoother: &FilterParams) -> FilterParams {
-    let FilterParams::MarkovianRts { segments, sigma2_e, zeta, p_theta } = smoother.clone() else {
-        unreachable!("markovian-rts parameters")
-    };
-    FilterParams::Markovian { segments, sigma2_e, zeta, p_theta }
 }
 
 /// The backward pass starts from the filtered estimate: at the run's last sample the smoothed
@@ -724,29 +742,13 @@ fn markovian_rts_ends_on_the_causal_estimate() {
     for _ in 0..4 {
         let causal = random_params(FilterKind::Markovian, &mut rng, &inputs);
         let run = Run::cold(40, 880);
-        let (c, s) = (trace(&data, &causal, &conv, run), trace(&data, &markovian_smoother_of(&causal), &conv, run));
+        let (c, s) = (trace(&data, &causal, &conv, run), trace(&data, &smoother_of(causal.clone()), &conv, run));
         for i in 0..4 {
             let (ce, se) = (&c.estimate_deg[i], &s.estimate_deg[i]);
             assert_eq!(ce.last().unwrap().to_bits(), se.last().unwrap().to_bits(), "segment {i}");
             assert!(ce.iter().zip(se).any(|(a, b)| (a - b).abs() > 1e-6), "segment {i}: nothing smoothed");
         }
         assert_eq!(c.accel_mask, s.accel_mask);
-    }
-}
-
-#[test]
-fn markovian_rts_improves_on_the_causal_filter_it_smooths() {
-    let inputs = common::synthetic_inputs(73, 4, 3000);
-    let data = PreparedInputs::new(inputs.clone());
-    let mut rng = SeededRng::new(79, 0);
-    let conv = Conventions::default();
-    let run = Run { init: 0, score_start: 500, end: 3000 };
-    for _ in 0..5 {
-        let causal = random_params(FilterKind::Markovian, &mut rng, &inputs);
-        let (c, s) =
-            (evaluate(&data, &causal, &conv, run), evaluate(&data, &markovian_smoother_of(&causal), &conv, run));
-        assert!(s.mean_rmse_deg < c.mean_rmse_deg, "markovian-rts {} ≥ markovian {}", s.mean_rmse_deg, c.mean_rmse_deg);
-        assert_eq!(s.accel_fraction, c.accel_fraction);
     }
 }
 
@@ -761,7 +763,7 @@ fn markovian_rts_validates_below_the_causal_filter_on_the_bundled_trial() {
     let study = Study::new(vec![studies::bundled()], config).unwrap();
     let result = study.run_all(&|_| {}, &Cancellation::new()).unwrap();
     let causal = &result.parameters.iter().find(|p| p.kept).expect("a kept parameter set").values;
-    let smoother = markovian_smoother_of(causal);
+    let smoother = smoother_of(causal.clone());
     let data = study.prepared(0, "cal1");
     let conv = study.config.conventions;
     for init in [Initialisation::Cold, Initialisation::Warm] {
@@ -883,29 +885,6 @@ fn lp_local_and_the_new_smoothers_match_their_dense_references() {
             // The low-passed row uses the accelerometer at every step after the first.
             let expected = (end - init - 1) as f64 / (end - init) as f64;
             assert!((tr.evaluation.accel_fraction - expected).abs() < 1e-12, "{kind}");
-        }
-    }
-}
-
-#[test]
-fn the_new_smoothers_improve_on_the_causal_filters_they_smooth() {
-    let inputs = common::synthetic_inputs(43, 4, 3000);
-    let data = PreparedInputs::new(inputs.clone());
-    let mut rng = SeededRng::new(47, 0);
-    let conv = Conventions::default();
-    let run = Run { init: 0, score_start: 500, end: 3000 };
-    for (causal, smoother) in [(FilterKind::Soft, FilterKind::SoftRts), (FilterKind::LpLocal, FilterKind::LpLocalRts)] {
-        for _ in 0..4 {
-            let c = random_params(causal, &mut rng, &inputs);
-            let s = match c.clone() {
-                FilterParams::Soft { segments, p_theta } => FilterParams::SoftRts { segments, p_theta },
-                FilterParams::LpLocal { segments, p_theta } => FilterParams::LpLocalRts { segments, p_theta },
-                _ => unreachable!("a causal filter with a smoother"),
-            };
-            assert_eq!(s.kind(), smoother);
-            let (ce, se) = (evaluate(&data, &c, &conv, run), evaluate(&data, &s, &conv, run));
-            assert!(se.mean_rmse_deg < ce.mean_rmse_deg, "{smoother}: {} ≥ {}", se.mean_rmse_deg, ce.mean_rmse_deg);
-            assert_eq!(se.accel_fraction, ce.accel_fraction);
         }
     }
 }
