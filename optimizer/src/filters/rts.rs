@@ -39,6 +39,10 @@ impl<const L: usize> Forward<L> for Recorder<L> {
 
 /// Smooth a per-segment two-state filter over `run`: `forward` runs its forward pass (with
 /// the gyro offsets it is given) into the recorder; `model` holds each segment's F (its `a`).
+/// Inlined into the caller so that it, the forward pass and the backward loop are compiled
+/// with the caller's instruction set (`run_lanes`'s AVX variants): a target feature does not
+/// reach a function that is not inlined.
+#[inline(always)]
 pub(super) fn smoothed<const L: usize>(
     data: &PreparedInputs,
     model: &[GatedSegmentLanes<L>],
@@ -73,6 +77,11 @@ pub(super) fn smoothed<const L: usize>(
             let (now, next) = (j * n + i, (j + 1) * n + i);
             let f = &filtered[now];
             let [q00, q01, q11] = predicted[next];
+            // The next step's smoothed state is copied out and this step's written back
+            // whole, so the lane loop reads and writes distinct arrays and vectorises (indexed
+            // in place, the two rows of one Vec kept it scalar: seen with `perf annotate`).
+            let (next_t, next_b) = (smooth_t[next], smooth_b[next]);
+            let (mut now_t, mut now_b) = ([0.0f64; L], [0.0f64; L]);
             for l in 0..L {
                 // P Fᵀ with F = [[1, T], [0, a]], and P⁻⁻¹ of the next step.
                 let (pf00, pf01) = (f.p00[l] + t * f.p01[l], a[l] * f.p01[l]);
@@ -81,11 +90,13 @@ pub(super) fn smoothed<const L: usize>(
                 let (i00, i01, i11) = (q11[l] * inv_det, -q01[l] * inv_det, q00[l] * inv_det);
                 let (c00, c01) = (pf00 * i00 + pf01 * i01, pf00 * i01 + pf01 * i11);
                 let (c10, c11) = (pf10 * i00 + pf11 * i01, pf10 * i01 + pf11 * i11);
-                let dt_ = smooth_t[next][l] - (f.xt[l] + t * f.xb[l]);
-                let db = smooth_b[next][l] - a[l] * f.xb[l];
-                smooth_t[now][l] = f.xt[l] + c00 * dt_ + c01 * db;
-                smooth_b[now][l] = f.xb[l] + c10 * dt_ + c11 * db;
+                let dt_ = next_t[l] - (f.xt[l] + t * f.xb[l]);
+                let db = next_b[l] - a[l] * f.xb[l];
+                now_t[l] = f.xt[l] + c00 * dt_ + c01 * db;
+                now_b[l] = f.xb[l] + c10 * dt_ + c11 * db;
             }
+            smooth_t[now] = now_t;
+            smooth_b[now] = now_b;
         }
     }
     for k in run.init..run.end {
