@@ -87,14 +87,8 @@ pub(crate) async fn create(state: &AppState, submission: Submission) -> Result<T
 /// summary's segments and joints when read, not stored, so trials stored before a rule
 /// changed are judged by today's rules.
 fn with_filter_support(mut record: TrialRecord) -> TrialRecord {
-    let names = |key: &str| -> Vec<String> {
-        record.summary[key]
-            .as_array()
-            .map(|a| a.iter().filter_map(|v| v.as_str().map(str::to_string)).collect())
-            .unwrap_or_default()
-    };
-    let (segments, joints) = (names("segments"), names("joints"));
-    let filters: Vec<Value> = optimizer::study::filter_support(&segments, &joints)
+    let count = |key: &str| record.summary[key].as_array().map_or(0, Vec::len);
+    let filters: Vec<Value> = optimizer::study::filter_support(count("segments"), count("joints"))
         .into_iter()
         .map(|(kind, reason)| json!({"name": kind.name(), "supported": reason.is_none(), "reason": reason}))
         .collect();

@@ -124,37 +124,61 @@ fn is_default_filter_set(filters: &[FilterKind]) -> bool {
     filters == FilterKind::DEFAULT
 }
 
-/// Why `kind` cannot run on trials with these segments and joints, if it cannot (the rule
-/// [`FilterKind::supports`] states, in words). Each reason starts "the X filter".
-fn unsupported(kind: FilterKind, segments: &[String], joints: &[String]) -> Option<String> {
-    if kind.supports(segments.len(), joints.len()) {
+/// Why a filter cannot run on a trial: its family and what that family needs.
+#[derive(Clone, Debug, PartialEq)]
+struct Unsupported {
+    family: &'static str,
+    need: String,
+}
+
+impl Unsupported {
+    /// "the Markovian filter needs …", as a configuration problem says it.
+    fn message(&self) -> String {
+        format!("the {} filter {}", self.family, self.need)
+    }
+
+    /// "The Markovian filter is not in this study: it needs …." — the default set's note.
+    fn note(&self) -> String {
+        format!("The {} filter is not in this study: it {}.", self.family, self.need)
+    }
+}
+
+/// Why `kind` cannot run on trials with `segments` segments and `joints` joints, if it cannot
+/// (the rule [`FilterKind::supports`] states, in words).
+fn unsupported(kind: FilterKind, segments: usize, joints: usize) -> Option<Unsupported> {
+    if kind.supports(segments, joints) {
         return None;
     }
     // Only the Markovian and Matricial filters (and their smoothers) have requirements.
-    let family = if kind.is_markovian() { "Markovian" } else { "Matricial" };
-    Some(if kind.is_markovian() && joints.is_empty() {
-        format!("the {family} filter needs joint sensors and the trial has none")
+    let (family, need) = if kind.is_markovian() && joints == 0 {
+        ("Markovian", "needs joint sensors and the trial has none".to_string())
     } else if kind.is_markovian() {
-        format!(
-            "the {family} filter supports at most {} segments, the trial has {}",
-            crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS,
-            segments.len()
+        (
+            "Markovian",
+            format!(
+                "supports at most {} segments, the trial has {segments}",
+                crate::filters::kernels::MARKOVIAN_MAX_SEGMENTS
+            ),
         )
     } else {
         // The Matricial filter updates only when at least two IMUs are reliable (SPEC §6).
-        format!(
-            "the {family} filter needs at least two segments (it updates only when two IMUs are reliable, so on {} \
-             it would never read an accelerometer), the trial has {}",
-            if segments.len() == 1 { "one" } else { "none" },
-            segments.len()
+        (
+            "Matricial",
+            format!(
+                "needs at least two segments (it updates only when two IMUs are reliable, so on {} it would never \
+                 read an accelerometer), the trial has {segments}",
+                if segments == 1 { "one" } else { "none" }
+            ),
         )
-    })
+    };
+    Some(Unsupported { family, need })
 }
 
 /// Every filter (`FilterKind::ALL`, in order) with the reason it cannot run on trials with
-/// these segments and joints, `None` where it can: what the dashboard's study form offers.
-pub fn filter_support(segments: &[String], joints: &[String]) -> Vec<(FilterKind, Option<String>)> {
-    FilterKind::ALL.into_iter().map(|k| (k, unsupported(k, segments, joints))).collect()
+/// `segments` segments and `joints` joints, `None` where it can: what the dashboard's study
+/// form offers.
+pub fn filter_support(segments: usize, joints: usize) -> Vec<(FilterKind, Option<String>)> {
+    FilterKind::ALL.into_iter().map(|k| (k, unsupported(k, segments, joints).map(|u| u.message()))).collect()
 }
 
 /// The filters a study of `trials` tunes when none were chosen: every filter of the default
@@ -162,16 +186,11 @@ pub fn filter_support(segments: &[String], joints: &[String]) -> Vec<(FilterKind
 /// Matricial). Also the reasons for anything left out.
 pub fn default_filters(trials: &[Trial]) -> (Vec<FilterKind>, Option<String>) {
     let Some(first) = trials.first() else { return (FilterKind::DEFAULT.to_vec(), None) };
-    let segments: Vec<String> = first.segments.iter().map(|s| s.name.clone()).collect();
-    let joints: Vec<String> = first.joints.iter().map(|j| j.name.clone()).collect();
     let (mut kept, mut notes) = (Vec::new(), Vec::new());
     for kind in FilterKind::DEFAULT {
-        match unsupported(kind, &segments, &joints) {
+        match unsupported(kind, first.segments.len(), first.joints.len()) {
             None => kept.push(kind),
-            Some(why) => {
-                let (title, reason) = why.split_once(" filter ").expect("every reason starts \"the X filter\"");
-                notes.push(format!("The {} filter is not in this study: it {reason}.", &title["the ".len()..]))
-            }
+            Some(why) => notes.push(why.note()),
         }
     }
     (kept, (!notes.is_empty()).then(|| notes.join(" ")))
@@ -349,17 +368,16 @@ impl Study {
     }
 
     fn check_filters(trials: &[Trial], config: &StudyConfig, problems: &mut Vec<ConfigProblem>) {
-        let segments: Vec<String> = trials[0].segments.iter().map(|s| s.name.clone()).collect();
-        let joints: Vec<String> = trials[0].joints.iter().map(|j| j.name.clone()).collect();
+        let (segments, joints) = (trials[0].segments.len(), trials[0].joints.len());
         // A filter and its smoother share a reason; it is reported once.
-        let mut reasons: Vec<String> = Vec::new();
-        for why in config.filters.iter().filter_map(|&f| unsupported(f, &segments, &joints)) {
+        let mut reasons: Vec<Unsupported> = Vec::new();
+        for why in config.filters.iter().filter_map(|&f| unsupported(f, segments, joints)) {
             if !reasons.contains(&why) {
                 reasons.push(why);
             }
         }
         for why in reasons {
-            problems.push(ConfigProblem { field: "filters".into(), message: why });
+            problems.push(ConfigProblem { field: "filters".into(), message: why.message() });
         }
     }
 
