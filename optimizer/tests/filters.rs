@@ -560,8 +560,8 @@ fn soft_filter_without_its_terms_is_the_ungated_local_filter() {
 
 /// The dense forward–backward reference of `local-rts` / `matricial-rts`: one textbook filter
 /// on all 2n states (rows of the IMUs that pass the gate, for Matricial only when at least two
-/// do), storing the filtered and predicted moments, then the RTS backward pass on full
-/// matrices. Returns θ̂ per segment over `init..end`.
+/// do), smoothed by [`dense::forward_backward`]'s RTS pass on full matrices. Returns θ̂ per
+/// segment over `init..end`.
 fn dense_rts(
     inputs: &FilterInputs,
     params: &FilterParams,
@@ -576,38 +576,22 @@ fn dense_rts(
     };
     let n = segments.len();
     let models: Vec<SegmentModel> = segments.iter().map(|s| s.model).collect();
-    let mut kf = DenseKalman::for_segments(&models, inputs.dt, conv.p0.p_theta, conv.p0.p_b);
+    let kf = DenseKalman::for_segments(&models, inputs.dt, conv.p0.p_theta, conv.p0.p_b);
     let theta_g: Vec<Vec<f64>> = (0..n).map(|i| inputs.gyro_angle_deg(i, init, end)).collect();
-    let (mut xf, mut pf, mut pp) = (Vec::new(), Vec::new(), Vec::new());
-    for k in init..end {
-        if k > init {
-            kf.predict();
+    let xs = dense::forward_backward(kf, init, end, true, |k, kf| {
+        let reliable: Vec<usize> = (0..n).filter(|&i| inputs.segments[i].reliability[k] <= segments[i].zeta).collect();
+        let rows: Vec<usize> = if joint_rule && reliable.len() < 2 { vec![] } else { reliable };
+        let mut h = DMatrix::zeros(rows.len(), 2 * n);
+        let mut z = DVector::zeros(rows.len());
+        let mut r = DVector::zeros(rows.len());
+        for (row, &i) in rows.iter().enumerate() {
+            h[(row, 2 * i)] = 1.0;
+            z[row] = inputs.segments[i].accel_angle_deg[k] - theta_g[i][k - init];
+            r[row] = models[i].sigma2_a;
         }
-        pp.push(kf.p.clone());
-        if k > init {
-            let reliable: Vec<usize> =
-                (0..n).filter(|&i| inputs.segments[i].reliability[k] <= segments[i].zeta).collect();
-            let rows: Vec<usize> = if joint_rule && reliable.len() < 2 { vec![] } else { reliable };
-            let mut h = DMatrix::zeros(rows.len(), 2 * n);
-            let mut z = DVector::zeros(rows.len());
-            let mut r = DVector::zeros(rows.len());
-            for (row, &i) in rows.iter().enumerate() {
-                h[(row, 2 * i)] = 1.0;
-                z[row] = inputs.segments[i].accel_angle_deg[k] - theta_g[i][k - init];
-                r[row] = models[i].sigma2_a;
-            }
-            kf.update(&h, &z, &r);
-        }
-        xf.push(kf.x.clone());
-        pf.push(kf.p.clone());
-    }
+        kf.update(&h, &z, &r);
+    });
     let len = end - init;
-    let mut xs = vec![DVector::zeros(2 * n); len];
-    xs[len - 1] = xf[len - 1].clone();
-    for j in (0..len - 1).rev() {
-        let c = &pf[j] * kf.f.transpose() * pp[j + 1].clone().try_inverse().expect("P⁻ is invertible");
-        xs[j] = &xf[j] + c * (&xs[j + 1] - &kf.f * &xf[j]);
-    }
     (0..n).map(|i| (0..len).map(|j| theta_g[i][j] + xs[j][2 * i]).collect()).collect()
 }
 

@@ -188,9 +188,8 @@ impl Comparison {
     /// The RMSE over the union of several stretches (each weighted by its samples).
     fn pooled(parts: &[Comparison]) -> Self {
         let n: usize = parts.iter().map(|p| p.samples).sum();
-        let pool = |f: fn(&Comparison) -> f64| {
-            (parts.iter().map(|p| f(p) * f(p) * p.samples as f64).sum::<f64>() / n as f64).sqrt()
-        };
+        let pool =
+            |f: fn(&Comparison) -> f64| pooled_rmse(&parts.iter().map(|p| (f(p), p.samples)).collect::<Vec<_>>());
         Self {
             local: pool(|c| c.local),
             complementary: pool(|c| c.complementary),
@@ -1076,6 +1075,8 @@ struct TuningCase<'a> {
     validations: Vec<(&'a PreparedInputs, Run, Run)>,
     /// What each validation stretch is.
     labels: Vec<String>,
+    /// What the training recording's rests say (`study::physics`), for data seeding.
+    physics: Vec<optimizer::study::physics::SegmentPhysics>,
 }
 
 /// How a filter is tuned in the stability measurement.
@@ -1141,8 +1142,7 @@ fn tune_and_score(
     let rng = |restart: usize| SeededRng::derived(seed, &["real data", case.name, kind.name(), &restart.to_string()]);
     let initial = match variant {
         TuningVariant::DataSeeded => {
-            let physics = optimizer::study::physics::estimate(&data.inputs, case.name, "as recorded");
-            let refs: Vec<_> = physics.iter().collect();
+            let refs: Vec<_> = case.physics.iter().collect();
             let mut seeds_rng = SeededRng::derived(seed, &["real data seeds", case.name, kind.name()]);
             let count = optimizer::study::physics::seeded_count(config.population);
             let seeds =
@@ -1159,8 +1159,9 @@ fn tune_and_score(
     let best = outcomes.iter().min_by(|a, b| a.best_cost.total_cmp(&b.best_cost)).expect("one run at least");
     assert!(outcomes.iter().all(|o| best.best_cost <= o.best_cost), "the kept restart has the lowest training cost");
     let params = space.params(&best.best_genes);
-    let train = evaluate(data, &params, &conv, case.train_cold).mean_rmse_deg;
     let tuned_on = evaluate(data, &params, &conv, run).mean_rmse_deg;
+    let train =
+        if run == case.train_cold { tuned_on } else { evaluate(data, &params, &conv, case.train_cold).mean_rmse_deg };
     assert!(
         (tuned_on - best.best_cost).abs() <= 1e-9 * best.best_cost.max(1.0),
         "{} {}: the GA's best cost {} is not the filter's training RMSE {tuned_on}",
@@ -1168,15 +1169,7 @@ fn tune_and_score(
         kind.name(),
         best.best_cost
     );
-    let score = |warm: bool| -> Vec<(f64, usize)> {
-        case.validations
-            .iter()
-            .map(|(d, cold, w)| {
-                let r = if warm { *w } else { *cold };
-                (evaluate(d, &params, &conv, r).mean_rmse_deg, r.scored_len())
-            })
-            .collect()
-    };
+    let score = |warm: bool| case.validate(warm, |d, r| evaluate(d, &params, &conv, r).mean_rmse_deg);
     let warm_parts = score(true);
     let figures = TunedFigures {
         train,
@@ -1193,15 +1186,22 @@ fn tune_and_score(
     figures
 }
 
-/// vqf's validation RMSE on each stretch of `case`, cold or warm.
-fn vqf_validation(case: &TuningCase, warm: bool) -> Vec<(f64, usize)> {
-    case.validations
-        .iter()
-        .map(|(d, cold, w)| {
-            let r = if warm { *w } else { *cold };
-            (evaluate_baseline(d, Baseline::Vqf, r).mean_rmse_deg, r.scored_len())
-        })
-        .collect()
+impl TuningCase<'_> {
+    /// `rmse` of each validation stretch, cold or warm, with its scored samples.
+    fn validate(&self, warm: bool, rmse: impl Fn(&PreparedInputs, Run) -> f64) -> Vec<(f64, usize)> {
+        self.validations
+            .iter()
+            .map(|(d, cold, w)| {
+                let r = if warm { *w } else { *cold };
+                (rmse(d, r), r.scored_len())
+            })
+            .collect()
+    }
+
+    /// vqf's validation RMSE on each stretch, cold or warm.
+    fn vqf_validation(&self, warm: bool) -> Vec<(f64, usize)> {
+        self.validate(warm, |d, r| evaluate_baseline(d, Baseline::Vqf, r).mean_rmse_deg)
+    }
 }
 
 /// Every filter a one-segment recording without joint sensors supports (`--filters all`
@@ -1223,10 +1223,9 @@ fn measure_tuning(
     config: &GaConfig,
     seeds: &[u64],
 ) {
-    let (vqf_cold, vqf_warm_parts) = (pooled_rmse(&vqf_validation(case, false)), vqf_validation(case, true));
+    let (vqf_cold, vqf_warm_parts) = (pooled_rmse(&case.vqf_validation(false)), case.vqf_validation(true));
     let vqf_warm = pooled_rmse(&vqf_warm_parts);
-    let physics = optimizer::study::physics::estimate(&case.train.inputs, case.name, "as recorded");
-    println!("{}", optimizer::study::physics::to_text(&physics));
+    println!("{}", optimizer::study::physics::to_text(&case.physics));
     println!(
         "{}: GA population {} × {} generations, seeds {:?}; validation pooled over {} stretch(es); vqf validates at {vqf_cold:.3} \
          cold, {vqf_warm:.3} warm",
@@ -1291,6 +1290,7 @@ fn gaitmap_case(feet: &[FootSetup]) -> TuningCase<'_> {
         train_warm: warm(train_cold),
         validations,
         labels,
+        physics: optimizer::study::physics::estimate(&left.data.inputs, "gaitmap-walk", "as recorded"),
     }
 }
 
@@ -1306,6 +1306,7 @@ fn broad_case(b: &BroadSetup) -> TuningCase<'_> {
         train_warm: Run { init: 0, ..train_cold },
         validations: vec![(&b.data, validation, Run { init: 0, ..validation })],
         labels: vec!["second half".into()],
+        physics: optimizer::study::physics::estimate(&b.data.inputs, "broad-02", "as recorded"),
     }
 }
 
